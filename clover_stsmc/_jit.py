@@ -1,0 +1,29 @@
+"""numba shim: compiled when numba is importable, plain Python otherwise.
+
+The hot paths (one control step on the Pi, thousands of simulated vehicles in a
+batch) share one implementation written as loops over arrays of shape (N, ...).
+numba compiles them; without it (or with NUMBA_DISABLE_JIT=1) the same source
+runs as ordinary Python, slower but identical in result.
+"""
+
+from __future__ import annotations
+
+try:
+    from numba import njit as _numba_njit
+
+    def njit(*args, **kwargs):
+        kwargs.setdefault("cache", True)
+        kwargs.setdefault("nogil", True)
+        if args and callable(args[0]):
+            return _numba_njit(**kwargs)(args[0])
+        return _numba_njit(*args, **kwargs)
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+
+    def njit(*args, **kwargs):
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
+
+    HAVE_NUMBA = False

@@ -1,0 +1,139 @@
+"""Command line: the imperative shell around the pure core."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from .errors import UserError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a bad flag on one line, exit 2."""
+
+    def error(self, message):  # noqa: D401
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def bounded(kind, lo=-math.inf, hi=math.inf, lo_open=False):
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {text!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        if v < lo or v > hi or (lo_open and v == lo):
+            raise argparse.ArgumentTypeError(f"must lie in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {text}")
+        return v
+    return parse
+
+
+def _add_sim(sub):
+    p = sub.add_parser("sim", help="fly the paper's simulation on the translational model (24)",
+                       description="Reproduce the paper's Section VII: the helix under (0.6, 0.4, 0.2) sin t "
+                                   "disturbances, with figures 2-5 and metrics.")
+    p.add_argument("--scenario", choices=["paper-helix"], default="paper-helix")
+    p.add_argument("--controller", choices=["stsmc", "pid"], default=None, help="default: from --config, else stsmc")
+    p.add_argument("--config", type=Path, default=None, help="configuration YAML (control: section)")
+    p.add_argument("--rate-hz", type=bounded(float, 10, 1000), default=None, help="loop rate (default 100)")
+    p.add_argument("--duration-s", type=bounded(float, 10, 3600, lo_open=True), default=60.0,
+                   help="flight time; metrics use t >= 10 s (default 60)")
+    p.add_argument("--noise-m", type=bounded(float, 0, 1), default=0.0, help="position noise std (default 0)")
+    p.add_argument("--start", choices=["zero", "on-trajectory"], default="zero",
+                   help="zero: vehicle and observer at rest at the origin (the paper); "
+                        "on-trajectory: at the helix start")
+    p.add_argument("--hover-error", type=bounded(float, -0.5, 0.5), default=0.0,
+                   help="node's hover throttle off by this fraction (0.2 = 20%% high)")
+    p.add_argument("--smoothing", choices=["sat", "sign"], default=None,
+                   help="observer disturbance channel for the metrics and figure 2 (both are flown for figs 4/5)")
+    p.add_argument("--seed", type=bounded(int, 0), default=0)
+    p.add_argument("--out", type=Path, default=Path("sim-out"), help="folder for the figures (default sim-out)")
+    p.add_argument("--json", type=Path, default=None, help="write the metrics here")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_sim)
+
+
+def _fmt_summary(m: dict) -> str:
+    settle = "never" if m["settling_time_s"] is None else f"{m['settling_time_s']:.2f} s"
+    return (f"{m['controller']:<6} {m['smoothing']:<4} {m['rate_hz']:g} Hz | rms {m['rms_position_error_m'] * 1e3:.3f} mm"
+            f" | max {m['max_position_error_m'] * 1e3:.3f} mm | xi rms {m['rms_disturbance_error_mps2']:.4f} m/s²"
+            f" | settle {settle} | TV {m['control_total_variation']:.2f} /s")
+
+
+def _cmd_sim(args) -> int:
+    from .config import load_config, with_overrides
+    from .progress import Progress
+    from .sim import paper
+
+    cfg = load_config(args.config)
+    scenario = paper.PaperScenario(duration_s=args.duration_s, start=args.start, hover_error=args.hover_error,
+                                   noise_m=args.noise_m, seed=args.seed)
+    control = cfg.control
+    if args.config is None:
+        # The paper's disturbance is known: state its bound, as a user would.
+        control = with_overrides(control, disturbance_rate_bound_mps3=scenario.disturbance_rate_bound_mps3(),
+                                 position_noise_m=args.noise_m)
+    control = with_overrides(control, rate_hz=args.rate_hz, controller=args.controller, smoothing=args.smoothing)
+    primary = control.smoothing
+    results, table = {}, {}
+    for sm in dict.fromkeys([primary, "sign", "sat"]):
+        prog = Progress(f"{control.controller} {sm}", args.quiet)
+        results[sm] = paper.run(scenario, with_overrides(control, smoothing=sm), progress=prog)
+        prog.close()
+        table[sm] = paper.metrics(results[sm])
+    m = dict(table[primary])
+    m["scenario"] = args.scenario
+    m["start"] = args.start
+    m["noise_m"] = args.noise_m
+    m["hover_error"] = args.hover_error
+    m["duration_s"] = args.duration_s
+    m["by_smoothing"] = table
+    figs = [] if args.no_figures else paper_figures(results, primary, args.out)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(m, indent=2) + "\n")
+    if not args.quiet:
+        for sm in table:
+            print(_fmt_summary(table[sm]))
+        if figs:
+            print(f"figures: {', '.join(str(f) for f in figs)}")
+    return 0
+
+
+def paper_figures(results, primary, out: Path):
+    from .sim.figures import write_paper_figures
+    try:
+        return write_paper_figures(results, primary, out)
+    except OSError as exc:
+        raise UserError(f"cannot write figures to {out}: {exc.strerror}; choose another --out")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="clover-stsmc", description=__doc__)
+    from . import __version__
+    parser.add_argument("--version", action="version", version=f"clover-stsmc {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_sim(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"clover-stsmc: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("clover-stsmc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

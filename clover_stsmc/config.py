@@ -1,0 +1,151 @@
+"""The one typed configuration of clover-stsmc, loaded and validated from YAML here only.
+
+Degrees appear only at this edge (``tilt_max_deg``); everything built from the
+configuration is in SI units and radians.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from .control.controller import PidController, PositionController, StsmcController
+from .control.decoupling import ThrustLimits
+from .control.gains import (
+    ObserverGains, StsmcGains, levant_observer_gains, smoothing_width_m, super_twisting_gains,
+)
+from .control.pid import PidGains
+from .yamlio import Fields, load_yaml
+
+CONTROLLERS = ("stsmc", "pid")
+SMOOTHING = ("sat", "sign")
+GAIN_KEYS = ("lambda1", "lambda2", "lambda3", "k1", "k2", "eps_m", "boundary_m_s")
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    tilt_max_deg: float = 45.0  # MPC_TILTMAX_AIR
+    thr_min: float = 0.12  # MPC_THR_MIN
+    thr_max: float = 1.0  # MPC_THR_MAX
+    thr_xy_margin: float = 0.3  # MPC_THR_XY_MARG
+    hover_thrust: float = 0.5  # MPC_THR_HOVER fallback when the autopilot does not say
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    controller: str = "stsmc"
+    rate_hz: float = 100.0
+    disturbance_rate_bound_mps3: tuple = (2.0, 2.0, 2.0)  # L per axis
+    disturbance_bound_mps2: float = 3.0  # D
+    position_noise_m: float = 0.0  # expected std of the position measurement
+    smoothing: str = "sat"  # observer disturbance channel: sat(e/eps) or sign(e)
+    # The paper's eq. (28) cancels the observer's injection lambda2 |e|^(1/3) sign(e)
+    # in the control. Exact without noise; with position noise it is the main
+    # source of chattering, so vision flights turn it off.
+    cancel_observer_injection: bool = True
+    c1: tuple = (1.5, 1.5, 1.5)
+    gains: dict = field(default_factory=dict)  # explicit overrides, each (x, y, z)
+    limits: LimitsConfig = LimitsConfig()
+    pid: PidGains = PidGains()
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class Config:
+    control: ControlConfig = ControlConfig()
+    source: str = "<defaults>"
+
+
+def parse_control(f: Fields) -> ControlConfig:
+    d = ControlConfig()
+    lim_f = f.sub("limits")
+    lim = LimitsConfig(
+        tilt_max_deg=lim_f.number("tilt_max_deg", d.limits.tilt_max_deg, 0, 89, lo_open=True),
+        thr_min=lim_f.number("thr_min", d.limits.thr_min, 0, 0.9),
+        thr_max=lim_f.number("thr_max", d.limits.thr_max, 0.1, 1.0),
+        thr_xy_margin=lim_f.number("thr_xy_margin", d.limits.thr_xy_margin, 0, 1),
+        hover_thrust=lim_f.number("hover_thrust", d.limits.hover_thrust, 0.05, 0.95),
+    )
+    lim_f.done()
+    if lim.thr_min >= lim.thr_max:
+        lim_f.fail("thr_min", f"must be below thr_max ({lim.thr_max:g}), got {lim.thr_min:g}")
+    if not lim.thr_min < lim.hover_thrust < lim.thr_max:
+        lim_f.fail("hover_thrust", f"must lie between thr_min and thr_max, got {lim.hover_thrust:g}")
+    g_f = f.sub("gains")
+    gains = {k: g_f.vector3(k, None, 0.0) for k in GAIN_KEYS if g_f.has(k)}
+    g_f.done()
+    pid_f = f.sub("pid")
+    pid = PidGains(**{fl.name: pid_f.number(fl.name, fl.default, 0.0) for fl in fields(PidGains)})
+    pid_f.done()
+    cfg = ControlConfig(
+        controller=f.choice("controller", d.controller, CONTROLLERS),
+        rate_hz=f.number("rate_hz", d.rate_hz, 10, 1000),
+        disturbance_rate_bound_mps3=f.vector3("disturbance_rate_bound_mps3", d.disturbance_rate_bound_mps3, 0, 1000, lo_open=True),
+        disturbance_bound_mps2=f.number("disturbance_bound_mps2", d.disturbance_bound_mps2, 0, 100, lo_open=True),
+        position_noise_m=f.number("position_noise_m", d.position_noise_m, 0, 1),
+        smoothing=f.choice("smoothing", d.smoothing, SMOOTHING),
+        cancel_observer_injection=f.boolean("cancel_observer_injection", d.cancel_observer_injection),
+        c1=f.vector3("c1", d.c1, 0, 50, lo_open=True),
+        gains=gains, limits=lim, pid=pid,
+    )
+    f.done()
+    return cfg
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Load and validate a configuration file; None gives the defaults."""
+    if path is None:
+        return Config()
+    src = str(path)
+    root = Fields(load_yaml(path, "configuration"), src, "")
+    control = parse_control(root.sub("control"))
+    root.done()
+    return Config(control=control, source=src)
+
+
+def with_overrides(cfg: ControlConfig, **kw) -> ControlConfig:
+    """Command-line flags win over the file; None means 'not given'."""
+    return replace(cfg, **{k: v for k, v in kw.items() if v is not None})
+
+
+def observer_gains(cfg: ControlConfig, n: int = 1) -> ObserverGains:
+    L = cfg.disturbance_rate_bound_mps3
+    l1, l2, l3 = levant_observer_gains(L)
+    eps = smoothing_width_m(L, cfg.dt_s, cfg.position_noise_m) if cfg.smoothing == "sat" else 0.0
+    g = cfg.gains
+    return ObserverGains.make(
+        g.get("lambda1", l1), g.get("lambda2", l2), g.get("lambda3", l3),
+        g.get("eps_m", eps) if cfg.smoothing == "sat" else 0.0,
+        2.0 * cfg.disturbance_bound_mps2, n=n,
+    )
+
+
+def stsmc_gains(cfg: ControlConfig, n: int = 1) -> StsmcGains:
+    k1, k2 = super_twisting_gains(cfg.disturbance_rate_bound_mps3)
+    g = cfg.gains
+    return StsmcGains.make(cfg.c1, g.get("k1", k1), g.get("k2", k2), g.get("boundary_m_s", 0.0),
+                           cfg.disturbance_bound_mps2, 1.0 if cfg.cancel_observer_injection else 0.0, n=n)
+
+
+def thrust_limits(cfg: ControlConfig, n: int = 1, hover_thrust: float | np.ndarray | None = None) -> ThrustLimits:
+    lim = cfg.limits
+    return ThrustLimits.make(math.radians(lim.tilt_max_deg), lim.thr_min, lim.thr_max, lim.thr_xy_margin,
+                             lim.hover_thrust if hover_thrust is None else hover_thrust, n=n)
+
+
+def build_controller(cfg: ControlConfig, n: int = 1, name: str | None = None,
+                     hover_thrust=None) -> PositionController:
+    """The controller the configuration names (or `name`), for n vehicles."""
+    name = name or cfg.controller
+    obs, lim = observer_gains(cfg, n), thrust_limits(cfg, n, hover_thrust)
+    if name == "stsmc":
+        return StsmcController(obs, stsmc_gains(cfg, n), lim)
+    if name == "pid":
+        return PidController(obs, cfg.pid, lim)
+    raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")

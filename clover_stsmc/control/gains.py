@@ -1,0 +1,129 @@
+"""Gain design from physical bounds.
+
+Users state what they know about the vehicle's world, not sliding-mode gains:
+
+* ``L``  (``disturbance_rate_bound_mps3``): a bound on |d xi / dt|, the rate of
+  change of the lumped disturbance acceleration per axis.
+* ``D``  (``disturbance_bound_mps2``): a bound on |xi| itself, used only to
+  bound the integral states (anti-windup).
+* the loop rate and the position noise, which set the smoothing widths.
+
+Observer (HOSMO, eq. 8 of the paper) is Levant's second-order robust exact
+differentiator in non-recursive form, with the disturbance as its top state.
+Its error dynamics (eq. 9) are driven by d xi / dt, so L is the Lipschitz
+constant of Levant's theory. The standard gains (Levant, "Homogeneity approach
+to high-order sliding mode design", Automatica 41(5), 2005; recursive
+parameters (1.1, 1.5, 2.0), converted to the non-recursive form with
+lambda~_n = lambda_n, lambda~_{n-j} = lambda_{n-j} lambda~_{n-j+1}^{(n-j)/(n-j+1)}):
+
+    lambda1 = 2.0  L^(1/3)     lambda2 = 2.12 L^(2/3)     lambda3 = 1.1 L
+
+Controller (STA in the sliding variable, eqs. 12-14): once the observer has
+converged the residual perturbation of s' is the disturbance-estimate error,
+whose rate is bounded by the same L. Levant's classical super-twisting gains
+for a perturbation of rate C (Levant, "Robust exact differentiation via
+sliding mode technique", Automatica 34(3), 1998; Shtessel et al., "Sliding
+Mode Control and Observation", 2014, sec. 4.3) are
+
+    k1 = 1.5 sqrt(C)           k2 = 1.1 C,       C = L.
+
+Discrete time. With sampling step dt the discrete differentiator's position
+estimate is accurate to about L dt^3 (Livne & Levant, "Proper discretization of
+homogeneous differentiators", Automatica 50, 2014), which is why the paper's
+eps = 1e-6 m at 100 Hz is still a sign function. The smoothing width of the
+disturbance channel is chosen above both that floor and the position noise:
+
+    eps = max(sigma_pos, 2 L dt^3)
+
+Measured on the paper's helix (README, "Smoothing and chattering"): a wider
+eps biases the disturbance state, because the innovation then settles at a
+finite size and the velocity channel's lambda2 |e|^(1/3) term carries part of
+the disturbance; below the discretization floor sat() is sign(). The
+chattering that position noise causes comes instead through the observer's
+injection term in the control law (see ``cancel_observer_injection``). The sliding slope c1 is
+the closed-loop bandwidth once s = 0; on a vehicle it must stay well below
+the inner attitude loop's bandwidth (PX4: ~1/0.15 s = 6.7 rad/s), hence the
+default c1 = 1.5 rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _positive(x, what: str) -> np.ndarray:
+    arr = np.asarray(x, dtype=float)
+    if not np.all(arr > 0):
+        raise ValueError(f"{what} must be > 0, got {x}")
+    return arr
+
+
+def levant_observer_gains(L_mps3):
+    """(lambda1, lambda2, lambda3) of the non-recursive 2nd-order differentiator (scalar or per axis)."""
+    L = _positive(L_mps3, "disturbance rate bound")
+    return 2.0 * np.cbrt(L), 2.12 * np.cbrt(L) ** 2, 1.1 * L
+
+
+def super_twisting_gains(C_mps3):
+    """(k1, k2) of Levant's super-twisting algorithm for a perturbation rate bound C (scalar or per axis)."""
+    C = _positive(C_mps3, "perturbation rate bound")
+    return 1.5 * np.sqrt(C), 1.1 * C
+
+
+def smoothing_width_m(L_mps3, dt_s: float, noise_std_m: float):
+    """Width eps of sat(e/eps) in the observer's disturbance channel."""
+    return np.maximum(noise_std_m, 2.0 * np.asarray(L_mps3, dtype=float) * dt_s**3)
+
+
+def _per_axis(value, n: int) -> np.ndarray:
+    """Broadcast a scalar, a 3-vector or an (n, 3) array to a contiguous (n, 3) array."""
+    arr = np.asarray(value, dtype=float)
+    return np.ascontiguousarray(np.broadcast_to(arr, (n, 3)), dtype=float).copy()
+
+
+@dataclass(frozen=True)
+class ObserverGains:
+    """HOSMO gains per vehicle and axis, arrays of shape (N, 3)."""
+
+    lambda1: np.ndarray
+    lambda2: np.ndarray
+    lambda3: np.ndarray
+    eps_m: np.ndarray  # 0 selects sign(.) in the disturbance channel, > 0 sat(./eps)
+    dist_max_mps2: np.ndarray  # bound on the disturbance estimate
+
+    @property
+    def n(self) -> int:
+        return self.lambda1.shape[0]
+
+    @staticmethod
+    def make(lambda1, lambda2, lambda3, eps_m=0.0, dist_max_mps2=np.inf, n: int = 1) -> "ObserverGains":
+        return ObserverGains(
+            _per_axis(lambda1, n), _per_axis(lambda2, n), _per_axis(lambda3, n),
+            _per_axis(eps_m, n), _per_axis(dist_max_mps2, n),
+        )
+
+
+@dataclass(frozen=True)
+class StsmcGains:
+    """STSMC gains per vehicle and axis, arrays of shape (N, 3)."""
+
+    c1: np.ndarray  # sliding slope, 1/s
+    k1: np.ndarray  # super-twisting proportional gain
+    k2: np.ndarray  # super-twisting integral gain
+    boundary_m_s: np.ndarray  # 0: sign(s) in w' ; > 0: sat(s / boundary)
+    w_max_mps2: np.ndarray  # anti-windup bound on the integral state w
+    injection: np.ndarray  # 1: cancel the observer's injection term (eq. 28); 0: leave it out
+
+    @property
+    def n(self) -> int:
+        return self.c1.shape[0]
+
+    @staticmethod
+    def make(c1, k1, k2, boundary_m_s=0.0, w_max_mps2=np.inf, injection=1.0, n: int = 1) -> "StsmcGains":
+        return StsmcGains(
+            _per_axis(c1, n), _per_axis(k1, n), _per_axis(k2, n),
+            _per_axis(boundary_m_s, n), _per_axis(w_max_mps2, n), _per_axis(injection, n),
+        )
