@@ -113,12 +113,19 @@ def paper_figures(results, primary, out: Path):
         raise UserError(f"cannot write figures to {out}: {exc.strerror}; choose another --out")
 
 
+def _add_sitl(sub):
+    p = sub.add_parser("sitl", help="run the simulated PX4 autopilot (same as python -m sitl)", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=lambda a: __import__("sitl.__main__", fromlist=["main"]).main(a.rest, "clover-stsmc sitl"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="clover-stsmc", description=__doc__)
     from . import __version__
     parser.add_argument("--version", action="version", version=f"clover-stsmc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_sim(sub)
+    _add_sitl(sub)
     return parser
 
 

@@ -1,0 +1,89 @@
+"""python -m sitl: run the simulated PX4 autopilot (also `clover-stsmc sitl`)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+
+from clover_stsmc.errors import UserError
+
+
+def build_parser(prog: str = "python -m sitl") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="Simulated PX4 autopilot (v1.15 semantics) over MAVLink/UDP.")
+    p.add_argument("--scenario", default=None, help="scenario YAML (disturbances, noise, failures)")
+    p.add_argument("--airframe", default=None, help="airframe name or YAML (default clover4)")
+    p.add_argument("--instance", type=int, default=0, help="PX4 SITL instance: binds 14580+i, sends to 14540+i")
+    p.add_argument("--bind", default=None, help="HOST:PORT to bind (default 127.0.0.1:14580+i)")
+    p.add_argument("--remote", default=None, help="HOST:PORT to send to (default 127.0.0.1:14540+i)")
+    p.add_argument("--truth-port", type=int, default=None, help="send ground truth as JSON lines to this UDP port")
+    p.add_argument("--speed", default="1", help="1 = real time, k = k times faster, max = lockstep as fast as possible")
+    p.add_argument("--duration-s", type=float, default=None)
+    p.add_argument("--paper-disturbance", action="store_true", help="add the paper's (0.6, 0.4, 0.2) sin t")
+    return p
+
+
+def make_server(args):
+    from dataclasses import replace
+
+    from .autopilot import Autopilot
+    from .disturbances import DisturbanceConfig
+    from .mavlink_server import Endpoint, SitlServer
+    from .physics import VehicleBatch
+    from .scenario import load_scenario
+    from .vehicle import load_airframe
+
+    sc = load_scenario(args.scenario)
+    if args.paper_disturbance:
+        sc = replace(sc, disturbance=replace(sc.disturbance,
+                                             sinusoid_amplitude_mps2=DisturbanceConfig.paper().sinusoid_amplitude_mps2))
+    af = load_airframe(args.airframe or sc.airframe)
+    vb = VehicleBatch(af, 1, sc.rate_hz, disturbance=sc.disturbance, seed=sc.seed)
+    ap = Autopilot(vb, preflight_failure=sc.preflight_failure)
+    i = args.instance
+    try:
+        bind = Endpoint.parse(args.bind) if args.bind else Endpoint("127.0.0.1", 14580 + i)
+        remote = Endpoint.parse(args.remote) if args.remote else Endpoint("127.0.0.1", 14540 + i)
+    except ValueError:
+        raise UserError("--bind and --remote take HOST:PORT, e.g. 127.0.0.1:14580")
+    truth = Endpoint("127.0.0.1", args.truth_port) if args.truth_port else None
+    try:
+        return SitlServer(ap, bind, remote, truth, position_noise_m=sc.position_noise_m,
+                          attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed)
+    except OSError as exc:
+        raise UserError(f"cannot bind {bind.host}:{bind.port} ({exc.strerror}); another SITL may hold it: "
+                        f"use --instance or --bind")
+
+
+def main(argv=None, prog: str = "python -m sitl") -> int:
+    args = build_parser(prog).parse_args(argv)
+    try:
+        speed = math.inf if args.speed == "max" else float(args.speed)
+        if not speed > 0:
+            raise ValueError
+    except ValueError:
+        print(f"{prog}: error: --speed takes a positive number or 'max', got {args.speed!r}", file=sys.stderr)
+        return 2
+    try:
+        server = make_server(args)
+    except UserError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+
+    def stop(*_):
+        server.running = False
+    signal.signal(signal.SIGTERM, stop)
+    print(f"sitl: PX4 v1.15-like autopilot on {server.bind.host}:{server.bind.port} -> "
+          f"{server.remote[0]}:{server.remote[1]}", flush=True)
+    try:
+        server.run(args.duration_s, speed)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,335 @@
+"""PX4's flight modes, arming, offboard rules and failsafes (v1.15 semantics), with time injected.
+
+Pure logic over a VehicleBatch of one vehicle: the MAVLink server feeds it
+commands and setpoints with their arrival time and calls `tick(t)` before
+every physics step. What PX4 would say goes to `statustext` as
+(severity, text) pairs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from clover_stsmc.config import ControlConfig, build_controller, with_overrides
+from clover_stsmc.control.controller import Reference
+from clover_stsmc.geometry import quat_to_euler
+
+from .dynamics import on_ground
+from .params import default_params, inner_loop_gains, pid_gains
+from .physics import VehicleBatch
+
+# PX4 custom modes: (main, sub); custom_mode = main << 16 | sub << 24.
+MODES = {
+    "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0),
+    "AUTO.READY": (4, 1), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3), "AUTO.MISSION": (4, 4),
+    "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6), "AUTO.PRECLAND": (4, 9),
+    "ACRO": (5, 0), "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
+}
+MODE_BY_CODE = {v: k for k, v in MODES.items()}
+SUPPORTED = ("OFFBOARD", "POSCTL", "AUTO.LOITER", "AUTO.LAND", "AUTO.TAKEOFF")
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_LANDED_STATE
+ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
+# MAV_SEVERITY
+CRITICAL, ERROR, WARNING, NOTICE, INFO = 2, 3, 4, 5, 6
+
+FORCE_MAGIC = 21196
+OFFBOARD_PREROLL_S = 0.5  # setpoints must have streamed this long before OFFBOARD is accepted
+OFFBOARD_ALIVE_S = 0.5  # and the last one be this recent
+
+
+def custom_mode(name: str) -> int:
+    main, sub = MODES[name]
+    return (main << 16) | (sub << 24)
+
+
+def decode_custom_mode(code: int) -> str:
+    return MODE_BY_CODE.get(((code >> 16) & 0xFF, (code >> 24) & 0xFF), f"UNKNOWN({code})")
+
+
+def _given(x) -> bool:
+    return x is not None and not (isinstance(x, float) and math.isnan(x))
+
+
+@dataclass
+class AttitudeTarget:
+    q: np.ndarray
+    thrust: float
+    rates: np.ndarray
+    ignore_attitude: bool
+    ignore_rates: bool
+    ignore_thrust: bool
+
+
+@dataclass
+class PositionTarget:
+    pos: np.ndarray  # NaN where ignored
+    vel: np.ndarray
+    acc: np.ndarray
+    yaw: float
+
+
+class Autopilot:
+    def __init__(self, vehicle: VehicleBatch, params: dict | None = None, preflight_failure: str | None = None):
+        if vehicle.n != 1:
+            raise ValueError("one autopilot flies one vehicle")
+        self.v = vehicle
+        true_hover = vehicle.hover_throttle()
+        self.params = params or default_params(true_hover * (1.0 + vehicle.dist_cfg.hover_throttle_error))
+        self.preflight_failure = preflight_failure
+        self.mode = "AUTO.LOITER"
+        self.armed = False
+        self.failsafe = False
+        self.statustext: list[tuple[int, str]] = []
+        self.landed_state = ON_GROUND
+        self._ground_since = 0.0
+        self._armed_at = None
+        self._took_off = False
+        self._sp_last = -math.inf
+        self._sp_stream_start = -math.inf
+        self.att_target: AttitudeTarget | None = None
+        self.pos_target: PositionTarget | None = None
+        self._hold_pos = np.zeros(3)
+        self._hold_yaw = 0.0
+        self._land_z0 = 0.0
+        self._ctrl = None
+        self._ctrl_state = None
+        self._ctrl_cfg = None
+        self.boot_count = 0
+        self.apply_params()
+
+    # ----------------------------------------------------------------- parameters
+    def apply_params(self):
+        self.v.gains[:] = inner_loop_gains(self.params).packed()
+        p = self.params
+        self.v.set_mass_scale(0, p["SIM_MASS_SCALE"][0] * self.v.dist_cfg.mass_scale)
+        self.v.disturbances._wind[:] = np.asarray(self.v.dist_cfg.wind_ned_mps) + np.array(
+            [p["SIM_WIND_N"][0], p["SIM_WIND_E"][0], p["SIM_WIND_D"][0]])
+        self.v.disturbances.wind[:] = self.v.disturbances._wind
+        cfg = ControlConfig()
+        lim = cfg.limits
+        self._ctrl_cfg = with_overrides(cfg, pid=pid_gains(p), rate_hz=1.0 / self.v.dt_s,
+                                        limits=type(lim)(p["MPC_TILTMAX_AIR"][0], p["MPC_THR_MIN"][0],
+                                                         max(p["MPC_THR_MAX"][0], p["MPC_THR_MIN"][0] + 0.05),
+                                                         lim.thr_xy_margin, p["MPC_THR_HOVER"][0]))
+        self._ctrl = build_controller(self._ctrl_cfg, 1, "pid")
+        self._ctrl_state = None
+
+    def set_param(self, name: str, value) -> bool:
+        if name not in self.params:
+            return False
+        self.params[name][0] = value
+        self.apply_params()
+        return True
+
+    # ----------------------------------------------------------------- helpers
+    def say(self, severity: int, text: str):
+        self.statustext.append((severity, text[:50]))
+
+    @property
+    def pos(self):
+        return self.v.pos_ned_m[0]
+
+    @property
+    def yaw(self) -> float:
+        return quat_to_euler(*self.v.quat[0])[2]
+
+    def landed(self) -> bool:
+        return self.landed_state == ON_GROUND
+
+    def offboard_alive(self, t: float) -> bool:
+        return t - self._sp_last <= OFFBOARD_ALIVE_S
+
+    def _hold_here(self):
+        self._hold_pos = self.pos.copy()
+        self._hold_yaw = self.yaw
+        self._ctrl_state = None
+
+    def _set_mode(self, name: str, reason: str | None = None):
+        if name != self.mode:
+            self.mode = name
+            if name in ("AUTO.LOITER", "POSCTL", "AUTO.LAND", "AUTO.TAKEOFF"):
+                self._hold_here()
+            if name == "AUTO.LAND":
+                self._land_z0 = self.pos[2]
+            if reason:
+                self.say(INFO, reason)
+
+    # ----------------------------------------------------------------- inputs
+    def on_setpoint(self, t: float, att: AttitudeTarget | None = None, pos: PositionTarget | None = None):
+        """Any setpoint is proof of life for offboard."""
+        if t - self._sp_last > self.params["COM_OF_LOSS_T"][0]:
+            self._sp_stream_start = t
+        self._sp_last = t
+        if att is not None:
+            self.att_target, self.pos_target = att, None
+        if pos is not None:
+            self.pos_target, self.att_target = pos, None
+
+    def arm(self, t: float, force: bool = False) -> int:
+        if self.armed:
+            return ACCEPTED
+        reason = None
+        if self.preflight_failure:
+            reason = self.preflight_failure
+        elif not self.landed() and not force:
+            reason = "vehicle not landed"
+        elif self.mode in ("AUTO.LAND", "AUTO.RTL"):
+            reason = f"{self.mode} is not an arming mode"
+        elif self.mode == "OFFBOARD" and not self.offboard_alive(t):
+            reason = "no offboard signal"
+        if reason is not None:
+            self.say(CRITICAL, f"Arming denied: {reason}")
+            return TEMPORARILY_REJECTED
+        self.armed = True
+        self.failsafe = False
+        self._armed_at = t
+        self._took_off = False
+        self._ground_since = t
+        self._hold_here()
+        self.v.armed[0] = 1.0
+        self.say(INFO, "Armed by external command")
+        return ACCEPTED
+
+    def disarm(self, t: float, force: bool = False, reason: str = "external command") -> int:
+        if not self.armed:
+            return ACCEPTED
+        if not self.landed() and not force:
+            self.say(CRITICAL, "Disarming denied: not landed")
+            return TEMPORARILY_REJECTED
+        self.armed = False
+        self.v.armed[0] = 0.0
+        self.v.thrust_sp[0] = 0.0
+        self.say(INFO, f"Disarmed by {reason}")
+        return ACCEPTED
+
+    def set_mode(self, t: float, main: int, sub: int) -> int:
+        name = MODE_BY_CODE.get((main, sub))
+        if name is None and main == 4 and sub == 0:
+            name = "AUTO.LOITER"
+        if name is None or name not in SUPPORTED:
+            self.say(WARNING, f"Mode {name or (main, sub)} not supported here")
+            return UNSUPPORTED
+        if name == "OFFBOARD":
+            if not self.offboard_alive(t) or t - self._sp_stream_start < OFFBOARD_PREROLL_S:
+                self.say(CRITICAL, "Switching to Offboard is currently not possible")
+                return TEMPORARILY_REJECTED
+        if name == "AUTO.TAKEOFF" and not self.armed:
+            self.say(CRITICAL, "Takeoff denied: disarmed")
+            return TEMPORARILY_REJECTED
+        self.failsafe = False
+        self._set_mode(name)
+        return ACCEPTED
+
+    # ----------------------------------------------------------------- the loop
+    def tick(self, t: float):
+        """Run PX4's logic for the physics step that starts at t; sets the inner loop's setpoints."""
+        self._update_landed(t)
+        if self.armed:
+            self._auto_disarm(t)
+        if self.armed and self.mode == "OFFBOARD" and t - self._sp_last > self.params["COM_OF_LOSS_T"][0]:
+            self._offboard_failsafe(t)
+        if not self.armed:
+            self.v.thrust_sp[0] = 0.0
+            self._ctrl_state = None
+            return
+        if self.mode == "OFFBOARD":
+            if self.att_target is not None:
+                a = self.att_target
+                self.v.use_rates[0] = 0.0 if not a.ignore_attitude else 1.0
+                if not a.ignore_attitude:
+                    self.v.q_sp[0] = a.q
+                self.v.rates_sp[0] = a.rates if not a.ignore_rates else 0.0
+                if not a.ignore_thrust:
+                    self.v.thrust_sp[0] = a.thrust
+                self._ctrl_state = None
+                return
+            if self.pos_target is not None:
+                p = self.pos_target
+                pos = np.where(np.isnan(p.pos), self.pos, p.pos)
+                vel = np.where(np.isnan(p.vel), 0.0, p.vel)
+                acc = np.where(np.isnan(p.acc), 0.0, p.acc)
+                self._fly_to(pos, vel, acc, p.yaw if _given(p.yaw) else self.yaw, t)
+                return
+        if self.mode == "AUTO.LAND":
+            # Descend at MPC_LAND_SPEED; the setpoint runs a little below the floor so touchdown is firm.
+            speed = self.params["MPC_LAND_SPEED"][0]
+            self._land_z0 = min(0.5, self._land_z0 + speed * self.v.dt_s)
+            self._fly_to(np.array([self._hold_pos[0], self._hold_pos[1], self._land_z0]),
+                         np.array([0.0, 0.0, speed if self._land_z0 < 0.5 else 0.0]), np.zeros(3),
+                         self._hold_yaw, t)
+            return
+        if self.mode == "AUTO.TAKEOFF":
+            target = -self.params["MIS_TAKEOFF_ALT"][0]
+            self._hold_pos[2] = max(target, self._hold_pos[2] - self.params["MPC_TKO_SPEED"][0] * self.v.dt_s)
+            self._fly_to(self._hold_pos.copy(), np.zeros(3), np.zeros(3), self._hold_yaw, t)
+            if abs(self.pos[2] - target) < 0.1:
+                self._set_mode("AUTO.LOITER", "Takeoff finished")
+            return
+        # POSCTL with centred sticks (no RC here), AUTO.LOITER: hold where we are.
+        self._fly_to(self._hold_pos.copy(), np.zeros(3), np.zeros(3), self._hold_yaw, t)
+
+    def _fly_to(self, pos, vel, acc, yaw, t):
+        """PX4's own position controller (mc_pos_control) on the EKF's estimate (here: the truth)."""
+        if self._ctrl_state is None:
+            self._ctrl_state = self._ctrl.init_state(self.pos[None], self.v.vel_ned_mps[:1].copy())
+        ref = Reference(pos[None], vel[None], acc[None])
+        frozen = np.array([1.0 if self.landed() and pos[2] >= self.pos[2] - 0.05 else 0.0])
+        self._ctrl_state, out = self._ctrl.step(self._ctrl_state, self.pos[None].copy(), ref, np.array([yaw]),
+                                                self.v.dt_s, frozen)
+        self.v.use_rates[0] = 0.0
+        self.v.q_sp[0] = out.setpoint.q[0]
+        self.v.thrust_sp[0] = out.setpoint.thrust[0]
+        if self.mode == "AUTO.LAND" and self.landed():
+            self.v.thrust_sp[0] = self.params["MPC_THR_MIN"][0]
+
+    def _update_landed(self, t: float):
+        grounded = on_ground(self.v.state, 0) and abs(self.v.vel_ned_mps[0, 2]) < 0.05
+        if not grounded:
+            self._ground_since = None
+            if self.landed_state == ON_GROUND:
+                self.landed_state = IN_AIR
+                if self.armed:
+                    self._took_off = True
+            if self.mode == "AUTO.LAND":
+                self.landed_state = LANDING
+            elif self.landed_state == LANDING:
+                self.landed_state = IN_AIR
+            return
+        if self._ground_since is None:
+            self._ground_since = t
+        # PX4's land detector wants low thrust on the ground for a while.
+        if t - self._ground_since > 0.3 or not self.armed:
+            if self.landed_state != ON_GROUND:
+                self.landed_state = ON_GROUND
+                if self.armed:
+                    self.say(INFO, "Landing detected")
+
+    def _auto_disarm(self, t: float):
+        if self.landed_state != ON_GROUND or self._ground_since is None:
+            return
+        on_ground_for = t - self._ground_since
+        if self._took_off and on_ground_for > self.params["COM_DISARM_LAND"][0]:
+            self.disarm(t, reason="auto disarm on land")
+            if self.mode == "AUTO.LAND":
+                self._set_mode("AUTO.LOITER")
+        elif not self._took_off and t - self._armed_at > self.params["COM_DISARM_PRFLT"][0]:
+            self.disarm(t, reason="auto preflight disarming")
+
+    def _offboard_failsafe(self, t: float):
+        self.failsafe = True
+        act = int(self.params["COM_OBL_RC_ACT"][0])
+        self.say(CRITICAL, "Failsafe: offboard signal lost")
+        if act in (6, 7):  # terminate, disarm
+            self.disarm(t, force=True, reason="failsafe")
+        elif act == 5:
+            self._set_mode("AUTO.LOITER", "Failsafe activated: Hold")
+        else:
+            # Position/Altitude/Manual need RC and Return needs a home we do not model:
+            # without RC, PX4 ends in Land.
+            self._set_mode("AUTO.LAND", "Failsafe activated: Land")

@@ -1,0 +1,342 @@
+"""The MAVLink side of the simulated PX4: one UDP socket like PX4 SITL's offboard link.
+
+PX4 SITL instance i binds 14580+i and sends to 127.0.0.1:14540+i; we do the
+same by default and take any ports on request. Telemetry goes out at PX4's
+onboard-link rates, adjustable with MAV_CMD_SET_MESSAGE_INTERVAL. Ground
+truth goes to a separate port as JSON lines: the node never reads it in flight.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from clover_stsmc.geometry import quat_to_euler, quat_to_rotmat
+
+from .autopilot import ACCEPTED, FORCE_MAGIC, UNSUPPORTED, AttitudeTarget, Autopilot, PositionTarget, _given, custom_mode
+from .params import INT32, decode_value, encode_value
+
+M = mavlink2
+MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4 = 2, 12
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+FLAG_CUSTOM, FLAG_AUTO, FLAG_GUIDED, FLAG_STABILIZE, FLAG_ARMED = 1, 4, 8, 16, 128
+
+# PX4's onboard-link defaults (Hz).
+DEFAULT_RATES_HZ = {
+    "HEARTBEAT": 1.0, "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "HIGHRES_IMU": 50.0,
+    "LOCAL_POSITION_NED": 30.0, "SYS_STATUS": 5.0, "EXTENDED_SYS_STATE": 5.0, "BATTERY_STATUS": 0.5,
+    "ATTITUDE_TARGET": 10.0, "HOME_POSITION": 0.0,
+}
+MSG_IDS = {name: getattr(M, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
+MSG_IDS["AUTOPILOT_VERSION"] = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+NAME_BY_ID = {v: k for k, v in MSG_IDS.items()}
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+
+@dataclass
+class Endpoint:
+    host: str
+    port: int
+
+    @staticmethod
+    def parse(text: str, default_host: str = "127.0.0.1") -> "Endpoint":
+        host, _, port = text.rpartition(":")
+        return Endpoint(host or default_host, int(port))
+
+
+class SitlServer:
+    def __init__(self, autopilot: Autopilot, bind: Endpoint = Endpoint("127.0.0.1", 14580),
+                 remote: Endpoint = Endpoint("127.0.0.1", 14540), truth: Endpoint | None = None,
+                 system_id: int = 1, component_id: int = 1, position_noise_m: float = 0.0,
+                 attitude_noise_rad: float = 0.0, seed: int = 0):
+        self.ap, self.v = autopilot, autopilot.v
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((bind.host, bind.port))
+        self.sock.setblocking(False)
+        self.bind = Endpoint(*self.sock.getsockname())
+        self.remote = (remote.host, remote.port)
+        self.truth = (truth.host, truth.port) if truth else None
+        self.mav = M.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self.sysid, self.compid = system_id, component_id
+        self.rates = dict(DEFAULT_RATES_HZ)
+        self.next_due = {k: 0.0 for k in self.rates}
+        self.rng = np.random.default_rng(seed)
+        self.pos_noise, self.att_noise = position_noise_m, attitude_noise_rad
+        self.boot_wall = time.monotonic()
+        self.t_s = 0.0
+        self.received = 0
+        self.bad_packets = 0
+        self.setpoints = 0
+        self._truth_next = 0.0
+        self.battery_used_mah = 0.0
+        self.running = True
+        self._after_ack: list = []
+
+    # ------------------------------------------------------------------ I/O
+    def send(self, msg):
+        try:
+            self.sock.sendto(msg.pack(self.mav), self.remote)
+        except OSError:
+            pass  # nobody listening yet: UDP, like PX4
+
+    def poll(self):
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # a malformed datagram must never stop the autopilot
+                self.bad_packets += 1
+                continue
+            for msg in msgs:
+                if msg.get_type() == "BAD_DATA":
+                    self.bad_packets += 1
+                    continue
+                self.received += 1
+                try:
+                    self.handle(msg)
+                except (ValueError, TypeError, OverflowError):
+                    self.bad_packets += 1
+
+    def _for_us(self, msg) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, self.sysid) and tc in (0, self.compid)
+
+    # ------------------------------------------------------------------ inputs
+    def handle(self, msg):
+        kind = msg.get_type()
+        t = self.t_s
+        if kind == "COMMAND_LONG" and self._for_us(msg):
+            p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+            self._after_ack = []
+            result = self.command(msg.command, p)
+            self.send(M.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                    msg.get_srcComponent()))
+            for name in self._after_ack:  # requested messages follow their ACK, as PX4 sends them
+                self.emit(name)
+        elif kind == "SET_ATTITUDE_TARGET" and self._for_us(msg):
+            q = np.array(msg.q, dtype=float)
+            vals = [*q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust]
+            if not all(math.isfinite(x) for x in vals) or abs(np.linalg.norm(q) - 1.0) > 0.1:
+                return  # PX4 drops non-finite or non-unit setpoints
+            mask = msg.type_mask
+            att = AttitudeTarget(q / np.linalg.norm(q), min(1.0, max(0.0, msg.thrust)),
+                                 np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate]),
+                                 bool(mask & 128), bool(mask & 7 == 7), bool(mask & 64))
+            self.setpoints += 1
+            self.ap.on_setpoint(t, att=att)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED" and self._for_us(msg):
+            if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+                return
+            mask = msg.type_mask
+
+            def pick(bits, vals):
+                return np.array([np.nan if mask & b else v for b, v in zip(bits, vals)], dtype=float)
+            pos = pick((1, 2, 4), (msg.x, msg.y, msg.z))
+            vel = pick((8, 16, 32), (msg.vx, msg.vy, msg.vz))
+            acc = pick((64, 128, 256), (msg.afx, msg.afy, msg.afz))
+            yaw = float("nan") if mask & 1024 else msg.yaw
+            self.setpoints += 1
+            self.ap.on_setpoint(t, pos=PositionTarget(pos, vel, acc, yaw))
+        elif kind == "PARAM_REQUEST_LIST" and self._for_us(msg):
+            for i, name in enumerate(self.ap.params):
+                self.send_param(name, i)
+        elif kind == "PARAM_REQUEST_READ" and self._for_us(msg):
+            names = list(self.ap.params)
+            pid = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+            if msg.param_index >= 0 and msg.param_index < len(names):
+                self.send_param(names[msg.param_index], msg.param_index)
+            elif pid in self.ap.params:
+                self.send_param(pid, names.index(pid))
+        elif kind == "PARAM_SET" and self._for_us(msg):
+            pid = msg.param_id.rstrip("\x00")
+            if pid in self.ap.params:
+                ptype = self.ap.params[pid][1]
+                value = decode_value(msg.param_value, ptype)
+                if ptype != INT32 and not math.isfinite(value):
+                    return
+                self.ap.set_param(pid, value)
+                self.send_param(pid, list(self.ap.params).index(pid))
+        elif kind == "TIMESYNC" and msg.tc1 == 0:
+            self.send(M.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
+
+    def send_param(self, name: str, index: int):
+        value, ptype = self.ap.params[name]
+        self.send(M.MAVLink_param_value_message(name.encode(), encode_value(value, ptype), ptype,
+                                                len(self.ap.params), index))
+
+    def command(self, cmd: int, p: list) -> int:
+        t = self.t_s
+        p = [x if _given(x) else None for x in p]
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = p[1] is not None and int(p[1]) == FORCE_MAGIC
+            return self.ap.arm(t, force) if (p[0] or 0) >= 0.5 else self.ap.disarm(t, force)
+        if cmd == M.MAV_CMD_DO_SET_MODE:
+            if p[0] is None or not (int(p[0]) & FLAG_CUSTOM):
+                return UNSUPPORTED
+            return self.ap.set_mode(t, int(p[1] or 0), int(p[2] or 0))
+        if cmd == M.MAV_CMD_NAV_LAND:
+            return self.ap.set_mode(t, 4, 6)
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            return self.ap.set_mode(t, 4, 2)
+        if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = NAME_BY_ID.get(int(p[0] or -1))
+            if name is None or name == "AUTOPILOT_VERSION":
+                return UNSUPPORTED
+            interval_us = p[1] if p[1] is not None else 0
+            if interval_us == -1:
+                self.rates[name] = 0.0
+            elif interval_us == 0:
+                self.rates[name] = DEFAULT_RATES_HZ[name]
+            elif interval_us > 0:
+                self.rates[name] = 1e6 / interval_us
+            else:
+                return M.MAV_RESULT_DENIED
+            self.next_due[name] = self.t_s
+            return ACCEPTED
+        if cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            name = NAME_BY_ID.get(int(p[0] or -1))
+            if name is None:
+                return UNSUPPORTED
+            self._after_ack.append(name)
+            return ACCEPTED
+        if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._after_ack.append("AUTOPILOT_VERSION")
+            return ACCEPTED
+        return UNSUPPORTED
+
+    # ------------------------------------------------------------------ outputs
+    def heartbeat(self):
+        ap = self.ap
+        base = FLAG_CUSTOM | FLAG_STABILIZE
+        if ap.mode.startswith("AUTO"):
+            base |= FLAG_AUTO | FLAG_GUIDED
+        elif ap.mode == "OFFBOARD":
+            base |= FLAG_GUIDED
+        if ap.armed:
+            base |= FLAG_ARMED
+        status = MAV_STATE_CRITICAL if ap.failsafe else (MAV_STATE_ACTIVE if ap.armed else MAV_STATE_STANDBY)
+        return M.MAVLink_heartbeat_message(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base, custom_mode(ap.mode),
+                                           status, 3)
+
+    def _battery(self):
+        cells = self.v.airframe.battery_cells
+        cap = self.v.airframe.battery_capacity_mah
+        remaining = max(0.0, 1.0 - self.battery_used_mah / cap)
+        volts = cells * (3.5 + 0.7 * remaining)
+        current = self.v.airframe.hover_current_a * (float(self.v.thrust_sp[0]) / 0.5) ** 1.5 if self.ap.armed else 0.3
+        return volts, current, remaining
+
+    def emit(self, name: str):
+        v, ap = self.v, self.ap
+        ms = int(self.t_s * 1000) & 0xFFFFFFFF
+        q = v.quat[0]
+        if name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU") and self.att_noise > 0:
+            dq = np.concatenate([[1.0], 0.5 * self.rng.normal(0, self.att_noise, 3)])
+            q = np.array([q[0] * dq[0] - q[1:] @ dq[1:], *(q[0] * dq[1:] + dq[0] * q[1:] + np.cross(q[1:], dq[1:]))])
+            q /= np.linalg.norm(q)
+        rates = v.rates_frd_rad_s[0]
+        if name == "HEARTBEAT":
+            msg = self.heartbeat()
+        elif name == "ATTITUDE":
+            r, p, y = quat_to_euler(*q)
+            msg = M.MAVLink_attitude_message(ms, r, p, y, *rates)
+        elif name == "ATTITUDE_QUATERNION":
+            msg = M.MAVLink_attitude_quaternion_message(ms, *q, *rates, [0.0, 0.0, 0.0, 0.0])
+        elif name == "LOCAL_POSITION_NED":
+            pos = v.pos_ned_m[0] + (self.rng.normal(0, self.pos_noise, 3) if self.pos_noise > 0 else 0.0)
+            msg = M.MAVLink_local_position_ned_message(ms, *pos, *v.vel_ned_mps[0])
+        elif name == "HIGHRES_IMU":
+            r_bw = quat_to_rotmat(q).T
+            specific = r_bw @ (v.accel_ned[0] - np.array([0.0, 0.0, 9.80665]))
+            alt = -v.pos_ned_m[0, 2]
+            msg = M.MAVLink_highres_imu_message(int(self.t_s * 1e6), *specific, *rates, 0.2, 0.0, 0.4,
+                                                1013.25 - alt * 0.12, 0.0, alt, 25.0, 0x1FFF, 0)
+        elif name == "SYS_STATUS":
+            volts, cur, rem = self._battery()
+            sensors = 0b1111111  # gyro, accel, mag, abs pressure, diff pressure, gps, optical flow
+            msg = M.MAVLink_sys_status_message(sensors, sensors, sensors, 200, int(volts * 1000), int(cur * 100),
+                                               int(rem * 100), 0, 0, 0, 0, 0, 0)
+        elif name == "EXTENDED_SYS_STATE":
+            msg = M.MAVLink_extended_sys_state_message(0, ap.landed_state)
+        elif name == "BATTERY_STATUS":
+            volts, cur, rem = self._battery()
+            cells = [int(volts / v.airframe.battery_cells * 1000)] * v.airframe.battery_cells
+            cells += [65535] * (10 - len(cells))
+            msg = M.MAVLink_battery_status_message(0, 1, 3, 2500, cells, int(cur * 100), int(self.battery_used_mah),
+                                                   -1, int(rem * 100))
+        elif name == "ATTITUDE_TARGET":
+            msg = M.MAVLink_attitude_target_message(ms, 7, list(v.q_sp[0]), *v.rate_sp_out[0], float(v.thrust_sp[0]))
+        elif name == "HOME_POSITION":
+            msg = M.MAVLink_home_position_message(473977420, 85455940, 488000, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                                  0.0, 0.0, 0.0, int(self.t_s * 1e6))
+        elif name == "AUTOPILOT_VERSION":
+            msg = M.MAVLink_autopilot_version_message(CAPABILITIES, (1 << 24) | (15 << 16) | (4 << 8) | 255, 0, 0,
+                                                      0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5157AB1E)
+        else:
+            return
+        self.send(msg)
+
+    def publish(self):
+        for name, hz in self.rates.items():
+            if hz <= 0 or self.t_s < self.next_due[name]:
+                continue
+            self.next_due[name] = max(self.next_due[name] + 1.0 / hz, self.t_s)
+            self.emit(name)
+        while self.ap.statustext:
+            sev, text = self.ap.statustext.pop(0)
+            self.send(M.MAVLink_statustext_message(sev, text.encode()))
+        if self.truth is not None and self.t_s >= self._truth_next:
+            self._truth_next = self.t_s + 0.02
+            rec = {"t_s": round(self.t_s, 6), "pos_ned_m": self.v.pos_ned_m[0].tolist(),
+                   "vel_ned_mps": self.v.vel_ned_mps[0].tolist(), "q": self.v.quat[0].tolist(),
+                   "armed": self.ap.armed, "mode": self.ap.mode, "landed_state": self.ap.landed_state,
+                   "wind_ned_mps": self.v.disturbances.wind[0].tolist()}
+            try:
+                self.sock.sendto(json.dumps(rec).encode(), self.truth)
+            except OSError:
+                pass
+
+    # ------------------------------------------------------------------ the loop
+    def step(self):
+        """One physics step: inputs, PX4 logic, physics, outputs."""
+        self.poll()
+        self.ap.tick(self.t_s)
+        self.v.step(1)
+        self.t_s = self.v.t_s
+        if self.ap.armed:
+            self.battery_used_mah += self._battery()[1] * self.v.dt_s / 3.6
+        self.publish()
+
+    def run(self, duration_s: float | None = None, speed: float = 1.0):
+        """Real time (speed 1), faster (speed k), or as fast as the CPU allows (speed inf)."""
+        wall0, sim0 = time.monotonic(), self.t_s
+        while self.running and (duration_s is None or self.t_s - sim0 < duration_s):
+            if math.isinf(speed):
+                self.step()
+                continue
+            target = sim0 + (time.monotonic() - wall0) * speed
+            steps = 0
+            while self.t_s < target and steps < 50:
+                self.step()
+                steps += 1
+            if steps == 0:
+                time.sleep(min(self.v.dt_s / speed, max(0.0, (self.t_s - target) / speed)))
+
+    def close(self):
+        self.running = False
+        self.sock.close()

@@ -1,0 +1,79 @@
+"""VehicleBatch: the inner loop and the 6-DOF model stepped together for N vehicles.
+
+One implementation: the MAVLink autopilot flies N = 1 of these, a campaign
+flies N = 1000 with the same kernels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from clover_stsmc.geometry import quat_to_euler
+
+from .disturbances import DisturbanceConfig, Disturbances
+from .dynamics import initial_state, step_dynamics
+from .inner_loop import InnerLoopGains, inner_loop
+from .vehicle import Airframe
+
+
+class VehicleBatch:
+    def __init__(self, airframe: Airframe, n: int = 1, rate_hz: float = 250.0,
+                 gains: InnerLoopGains | None = None, disturbance: DisturbanceConfig | None = None,
+                 seed: int = 0, mass_scale=None):
+        if rate_hz < 100:
+            raise ValueError("the physics and inner loop need at least 100 Hz")
+        self.airframe, self.n, self.dt_s = airframe, n, 1.0 / rate_hz
+        self.dist_cfg = disturbance or DisturbanceConfig()
+        scale = self.dist_cfg.mass_scale if mass_scale is None else mass_scale
+        scales = np.broadcast_to(np.asarray(scale, dtype=float), (n,))
+        self.params = np.stack([airframe.packed(s) for s in scales])
+        self.gains = (gains or InnerLoopGains()).packed()
+        self.disturbances = Disturbances(self.dist_cfg, n, seed)
+        self.state = initial_state(n)
+        self.ctrl = np.zeros((n, 6))
+        self.motor = np.zeros((n, 4))
+        self.armed = np.zeros(n)
+        self.q_sp = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        self.thrust_sp = np.zeros(n)
+        self.rates_sp = np.zeros((n, 3))
+        self.use_rates = np.zeros(n)
+        self.rate_sp_out = np.zeros((n, 3))
+        self.t_s = 0.0
+        self.accel_ned = np.zeros((n, 3))  # last step's mean acceleration (for the IMU)
+
+    def set_mass_scale(self, i: int, scale: float):
+        self.params[i] = self.airframe.packed(scale)
+
+    def step(self, steps: int = 1):
+        dt = self.dt_s
+        for _ in range(steps):
+            v0 = self.state[:, 3:6].copy()
+            self.disturbances.advance(self.t_s, dt)
+            inner_loop(self.state, self.q_sp, self.thrust_sp, self.rates_sp, self.use_rates, self.armed,
+                       self.ctrl, self.gains, dt, self.motor, self.rate_sp_out)
+            step_dynamics(self.state, self.motor, self.params, self.disturbances.wind, self.disturbances.acc, dt)
+            self.accel_ned = (self.state[:, 3:6] - v0) / dt
+            self.t_s += dt
+
+    # Views, for readers.
+    @property
+    def pos_ned_m(self):
+        return self.state[:, 0:3]
+
+    @property
+    def vel_ned_mps(self):
+        return self.state[:, 3:6]
+
+    @property
+    def quat(self):
+        return self.state[:, 6:10]
+
+    @property
+    def rates_frd_rad_s(self):
+        return self.state[:, 10:13]
+
+    def euler(self, i: int = 0):
+        return quat_to_euler(*self.state[i, 6:10])
+
+    def hover_throttle(self, i: int = 0) -> float:
+        return self.airframe.hover_throttle(self.params[i, 0] / self.airframe.mass_kg)

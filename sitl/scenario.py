@@ -1,0 +1,54 @@
+"""Simulator scenarios in YAML: airframe, rates, disturbances, sensor noise, injected failures."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from clover_stsmc.yamlio import Fields, load_yaml
+
+from .disturbances import DisturbanceConfig
+
+
+@dataclass(frozen=True)
+class Scenario:
+    airframe: str = "clover4"
+    rate_hz: float = 250.0
+    seed: int = 0
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    position_noise_m: float = 0.0
+    attitude_noise_rad: float = 0.0
+    preflight_failure: str | None = None
+
+
+def load_scenario(path: str | Path | None) -> Scenario:
+    if path is None:
+        return Scenario()
+    src = str(path)
+    f = Fields(load_yaml(path, "scenario"), src, "")
+    d = Scenario()
+    df = f.sub("disturbance")
+    dd = DisturbanceConfig()
+    dist = DisturbanceConfig(
+        sinusoid_amplitude_mps2=df.vector3("sinusoid_amplitude_mps2", dd.sinusoid_amplitude_mps2, -20, 20),
+        sinusoid_omega_rad_s=df.number("sinusoid_omega_rad_s", dd.sinusoid_omega_rad_s, 0, 100),
+        wind_ned_mps=df.vector3("wind_ned_mps", dd.wind_ned_mps, -30, 30),
+        gust_std_mps=df.number("gust_std_mps", dd.gust_std_mps, 0, 20),
+        gust_time_constant_s=df.number("gust_time_constant_s", dd.gust_time_constant_s, 0, 100, lo_open=True),
+        mass_scale=df.number("mass_scale", dd.mass_scale, 0.3, 3.0),
+        hover_throttle_error=df.number("hover_throttle_error", dd.hover_throttle_error, -0.5, 0.5),
+    )
+    df.done()
+    nf = f.sub("noise")
+    sc = Scenario(
+        airframe=f.text("airframe", d.airframe),
+        rate_hz=f.number("rate_hz", d.rate_hz, 100, 2000),
+        seed=f.number("seed", d.seed, 0, 2**31, integer=True),
+        disturbance=dist,
+        position_noise_m=nf.number("position_m", d.position_noise_m, 0, 1),
+        attitude_noise_rad=nf.number("attitude_rad", d.attitude_noise_rad, 0, 0.5),
+        preflight_failure=f.text("preflight_failure", None),
+    )
+    nf.done()
+    f.done()
+    return sc

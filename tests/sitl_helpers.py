@@ -1,0 +1,103 @@
+"""Start the sitl/ autopilot on free loopback ports with a pymavlink client wired to it."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import socket
+import threading
+import time
+
+from pymavlink import mavutil
+
+from sitl.autopilot import Autopilot
+from sitl.disturbances import DisturbanceConfig
+from sitl.mavlink_server import Endpoint, SitlServer
+from sitl.physics import VehicleBatch
+from sitl.vehicle import load_airframe
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@contextlib.contextmanager
+def running_sitl(remote_port: int | None = None, speed: float = 1.0, preflight_failure=None,
+                 disturbance: DisturbanceConfig | None = None, truth_port=None, client: bool = True):
+    """Yields (client or None, server). The server runs in a thread, over real UDP on 127.0.0.1."""
+    conn = None
+    if client:
+        conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+        remote_port = conn.port.getsockname()[1]
+    vb = VehicleBatch(load_airframe("clover4"), 1, disturbance=disturbance)
+    ap = Autopilot(vb, preflight_failure=preflight_failure)
+    truth = Endpoint("127.0.0.1", truth_port) if truth_port else None
+    srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", remote_port), truth)
+    th = threading.Thread(target=srv.run, kwargs={"speed": speed}, daemon=True)
+    th.start()
+    try:
+        if conn is not None:
+            assert conn.wait_heartbeat(timeout=10) is not None, "no heartbeat from the simulated PX4"
+        yield conn, srv
+    finally:
+        srv.running = False
+        th.join(timeout=5)
+        srv.close()
+        if conn is not None:
+            conn.close()
+
+
+def command(conn, cmd, *params, timeout=3.0):
+    p = list(params) + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(1, 1, cmd, 0, *p)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if msg is not None and msg.command == cmd:
+            return msg.result
+    raise AssertionError(f"no COMMAND_ACK for command {cmd}")
+
+
+def wait_for(pred, timeout=10.0, conn=None, step=0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if conn is not None:
+            while conn.recv_match(blocking=False) is not None:
+                pass
+        if pred():
+            return True
+        time.sleep(step)
+    return False
+
+
+def send_attitude(conn, thrust, q=(1.0, 0.0, 0.0, 0.0)):
+    conn.mav.set_attitude_target_send(0, 1, 1, 7, list(q), 0.0, 0.0, 0.0, thrust)
+
+
+class Streamer:
+    """Streams SET_ATTITUDE_TARGET at a rate from a thread, like an offboard client."""
+
+    def __init__(self, conn, rate_hz=50.0, thrust=0.0):
+        self.conn, self.dt, self.thrust = conn, 1.0 / rate_hz, thrust
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self.lock = threading.Lock()
+        self.running = True
+        self.th = threading.Thread(target=self._run, daemon=True)
+        self.th.start()
+
+    def _run(self):
+        while self.running:
+            with self.lock:
+                send_attitude(self.conn, self.thrust, self.q)
+            time.sleep(self.dt)
+
+    def stop(self):
+        self.running = False
+        self.th.join(timeout=2)
+
+
+NAN = math.nan
