@@ -114,9 +114,8 @@ def paper_figures(results, primary, out: Path):
 
 
 def _add_sitl(sub):
-    p = sub.add_parser("sitl", help="run the simulated PX4 autopilot (same as python -m sitl)", add_help=False)
-    p.add_argument("rest", nargs=argparse.REMAINDER)
-    p.set_defaults(func=lambda a: __import__("sitl.__main__", fromlist=["main"]).main(a.rest, "clover-stsmc sitl"))
+    # Listed for --help; main() forwards `sitl ...` whole, since argparse cannot pass options through.
+    sub.add_parser("sitl", help="run the simulated PX4 autopilot (same as python -m sitl)", add_help=False)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -130,6 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] == "sitl":
+        from sitl.__main__ import main as sitl_main
+        return sitl_main(argv[1:], "clover-stsmc sitl")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -43,30 +43,28 @@ def initial_state(n: int = 1, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -
 
 
 @njit
-def _derivs(pos, vel, q, w, thrust_n, torque, p, wind, ext_acc, out):
-    """Time derivative of (pos, vel, q, w) into out[0:13]."""
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+def _derivs(x, thrust_n, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, out):
+    """Time derivative of x = (pos, vel, q, w) (13 values) into out; scalars in, no views."""
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    w0, w1, w2 = x[10], x[11], x[12]
     # Body z axis in NED: third column of R(q).
     bzx = 2.0 * (qx * qz + qw * qy)
     bzy = 2.0 * (qy * qz - qw * qx)
     bzz = 1.0 - 2.0 * (qx * qx + qy * qy)
-    m = p[P_MASS]
-    rx, ry, rz = vel[0] - wind[0], vel[1] - wind[1], vel[2] - wind[2]
-    speed = math.sqrt(rx * rx + ry * ry + rz * rz)
-    cd = p[P_CLIN] + p[P_CQUAD] * speed
-    out[0], out[1], out[2] = vel[0], vel[1], vel[2]
-    out[3] = (-thrust_n * bzx - cd * rx) / m + ext_acc[0]
-    out[4] = (-thrust_n * bzy - cd * ry) / m + ext_acc[1]
-    out[5] = (-thrust_n * bzz - cd * rz) / m + ext_acc[2] + G_MPS2
+    rx, ry, rz = x[3] - wx, x[4] - wy, x[5] - wz
+    cd = clin + cquad * math.sqrt(rx * rx + ry * ry + rz * rz)
+    out[0], out[1], out[2] = x[3], x[4], x[5]
+    out[3] = (-thrust_n * bzx - cd * rx) / m + ax
+    out[4] = (-thrust_n * bzy - cd * ry) / m + ay
+    out[5] = (-thrust_n * bzz - cd * rz) / m + az + G_MPS2
     # q' = 0.5 q (x) (0, w)
-    out[6] = 0.5 * (-qx * w[0] - qy * w[1] - qz * w[2])
-    out[7] = 0.5 * (qw * w[0] + qy * w[2] - qz * w[1])
-    out[8] = 0.5 * (qw * w[1] - qx * w[2] + qz * w[0])
-    out[9] = 0.5 * (qw * w[2] + qx * w[1] - qy * w[0])
-    ixx, iyy, izz = p[P_IXX], p[P_IYY], p[P_IZZ]
-    out[10] = (torque[0] - (izz - iyy) * w[1] * w[2]) / ixx
-    out[11] = (torque[1] - (ixx - izz) * w[0] * w[2]) / iyy
-    out[12] = (torque[2] - (iyy - ixx) * w[0] * w[1]) / izz
+    out[6] = 0.5 * (-qx * w0 - qy * w1 - qz * w2)
+    out[7] = 0.5 * (qw * w0 + qy * w2 - qz * w1)
+    out[8] = 0.5 * (qw * w1 - qx * w2 + qz * w0)
+    out[9] = 0.5 * (qw * w2 + qx * w1 - qy * w0)
+    out[10] = (tq0 - (izz - iyy) * w1 * w2) / ixx
+    out[11] = (tq1 - (ixx - izz) * w0 * w2) / iyy
+    out[12] = (tq2 - (iyy - ixx) * w0 * w1) / izz
 
 
 @njit
@@ -76,63 +74,69 @@ def step_dynamics(state, motor_cmd, params, wind, ext_acc, dt):
     k2 = np.empty(13)
     k3 = np.empty(13)
     k4 = np.empty(13)
+    x = np.empty(13)
     y = np.empty(13)
-    torque = np.empty(3)
     for i in range(state.shape[0]):
-        p = params[i]
+        m, ixx, iyy, izz = params[i, P_MASS], params[i, P_IXX], params[i, P_IYY], params[i, P_IZZ]
+        clin, cquad, tmax, km = params[i, P_CLIN], params[i, P_CQUAD], params[i, P_TMAX], params[i, P_KM]
+        wx, wy, wz = wind[i, 0], wind[i, 1], wind[i, 2]
+        ax, ay, az = ext_acc[i, 0], ext_acc[i, 1], ext_acc[i, 2]
         # Motor lag, exact for a held command; then the curve.
-        a = math.exp(-dt / p[P_TAU])
-        fac = p[P_FAC]
+        a = math.exp(-dt / params[i, P_TAU])
+        fac = params[i, P_FAC]
+        d = params[i, P_ARM] * 0.7071067811865476
         thrust = 0.0
-        torque[0] = 0.0
-        torque[1] = 0.0
-        torque[2] = 0.0
-        d = p[P_ARM] * 0.7071067811865476
+        tq0 = 0.0
+        tq1 = 0.0
+        tq2 = 0.0
         for r in range(4):
             c = min(1.0, max(0.0, motor_cmd[i, r]))
             f = c + (state[i, 13 + r] - c) * a
             state[i, 13 + r] = f
-            t_r = p[P_TMAX] * (fac * f * f + (1.0 - fac) * f)
+            t_r = tmax * (fac * f * f + (1.0 - fac) * f)
             thrust += t_r
-            torque[0] += -ROTOR_Y[r] * d * t_r
-            torque[1] += ROTOR_X[r] * d * t_r
-            torque[2] += ROTOR_YAW[r] * p[P_KM] * t_r
-        s = state[i]
-        _derivs(s[0:3], s[3:6], s[6:10], s[10:13], thrust, torque, p, wind[i], ext_acc[i], k1)
+            tq0 += -ROTOR_Y[r] * d * t_r
+            tq1 += ROTOR_X[r] * d * t_r
+            tq2 += ROTOR_YAW[r] * km * t_r
         for j in range(13):
-            y[j] = s[j] + 0.5 * dt * k1[j]
-        _derivs(y[0:3], y[3:6], y[6:10], y[10:13], thrust, torque, p, wind[i], ext_acc[i], k2)
+            x[j] = state[i, j]
+        _derivs(x, thrust, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, k1)
         for j in range(13):
-            y[j] = s[j] + 0.5 * dt * k2[j]
-        _derivs(y[0:3], y[3:6], y[6:10], y[10:13], thrust, torque, p, wind[i], ext_acc[i], k3)
+            y[j] = x[j] + 0.5 * dt * k1[j]
+        _derivs(y, thrust, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, k2)
         for j in range(13):
-            y[j] = s[j] + dt * k3[j]
-        _derivs(y[0:3], y[3:6], y[6:10], y[10:13], thrust, torque, p, wind[i], ext_acc[i], k4)
+            y[j] = x[j] + 0.5 * dt * k2[j]
+        _derivs(y, thrust, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, k3)
         for j in range(13):
-            s[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        nq = math.sqrt(s[6] * s[6] + s[7] * s[7] + s[8] * s[8] + s[9] * s[9])
+            y[j] = x[j] + dt * k3[j]
+        _derivs(y, thrust, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, k4)
+        for j in range(13):
+            x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        nq = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
         for j in range(6, 10):
-            s[j] /= nq
+            x[j] /= nq
         # The floor (z = 0 in NED, z down): the legs hold the vehicle up.
-        if s[2] >= 0.0:
-            s[2] = 0.0
-            qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+        if x[2] >= 0.0:
+            x[2] = 0.0
+            qw, qx, qy, qz = x[6], x[7], x[8], x[9]
             lift = thrust * (1.0 - 2.0 * (qx * qx + qy * qy))
-            if s[5] > 0.0:
-                s[5] = 0.0
-            if lift < p[P_MASS] * (G_MPS2 + ext_acc[i, 2]):
+            if x[5] > 0.0:
+                x[5] = 0.0
+            if lift < m * (G_MPS2 + az):
                 # Resting: no sliding, no tipping; keep the heading.
-                s[3] = 0.0
-                s[4] = 0.0
-                s[5] = 0.0
                 yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                s[6] = math.cos(0.5 * yaw)
-                s[7] = 0.0
-                s[8] = 0.0
-                s[9] = math.sin(0.5 * yaw)
-                s[10] = 0.0
-                s[11] = 0.0
-                s[12] = 0.0
+                x[3] = 0.0
+                x[4] = 0.0
+                x[5] = 0.0
+                x[6] = math.cos(0.5 * yaw)
+                x[7] = 0.0
+                x[8] = 0.0
+                x[9] = math.sin(0.5 * yaw)
+                x[10] = 0.0
+                x[11] = 0.0
+                x[12] = 0.0
+        for j in range(13):
+            state[i, j] = x[j]
 
 
 @njit

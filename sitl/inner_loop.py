@@ -149,4 +149,4 @@ def inner_loop(state, q_sp, thrust_sp, rate_sp_in, use_rates, armed, ctrl, g, dt
         if t + lo + shift < 0.0:
             shift = -(t + lo)
         for r in range(4):
-            motor_out[i, r] = min(1.0, max(0.0, motor_out[i, r] + t + shift + ROTOR_YAW[r] * 0.25 * ty))
+            motor_out[i, r] = min(1.0, max(0.0, motor_out[i, r] + t + shift + ROTOR_YAW[r] * 0.5 * ty))

@@ -96,6 +96,7 @@ class SitlServer:
                 return
             except OSError:
                 return
+            self._reset_parser()
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # a malformed datagram must never stop the autopilot
@@ -110,6 +111,14 @@ class SitlServer:
                     self.handle(msg)
                 except (ValueError, TypeError, OverflowError):
                     self.bad_packets += 1
+
+    def _reset_parser(self):
+        """UDP datagrams carry whole frames: a garbage datagram must not leave a partial frame behind
+        to swallow the next good one (pymavlink's parser is stream-oriented)."""
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = M.HEADER_LEN_V1 + 2
+        self.mav.have_prefix_error = False
 
     def _for_us(self, msg) -> bool:
         ts = getattr(msg, "target_system", 0)

@@ -190,11 +190,16 @@ def test_garbage_and_foreign_messages_do_not_crash_it():
     with running_sitl() as (conn, srv):
         rng = np.random.default_rng(0)
         raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        for _ in range(300):
-            raw.sendto(rng.bytes(int(rng.integers(1, 300))), ("127.0.0.1", srv.bind.port))
+        for k in range(300):
+            junk = rng.bytes(int(rng.integers(1, 300)))
+            if k % 3 == 0:  # a truncated MAVLink 2 frame: magic, a long length, and nothing after
+                junk = b"\xfd\xff" + junk[:5]
+            raw.sendto(junk, ("127.0.0.1", srv.bind.port))
         raw.close()
         conn.mav.set_attitude_target_send(0, 7, 1, 7, [1.0, 0, 0, 0], 0, 0, 0, 0.9)  # another system
         conn.mav.set_attitude_target_send(0, 1, 1, 7, [float("nan"), 0, 0, 0], 0, 0, 0, 0.5)  # NaN
         time.sleep(0.3)
         assert srv.setpoints == 0
-        assert command(conn, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1) == ACK
+        assert srv.bad_packets > 0
+        for _ in range(5):  # each good frame after the junk still gets through
+            assert command(conn, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1) == ACK
