@@ -113,6 +113,110 @@ def paper_figures(results, primary, out: Path):
         raise UserError(f"cannot write figures to {out}: {exc.strerror}; choose another --out")
 
 
+def _add_fly(sub):
+    p = sub.add_parser("fly", help="fly a mission with PX4 in OFFBOARD (or a dry run with --sitl)",
+                       description="Take off, fly one trajectory under HOSMO + STSMC, let PX4 land. "
+                                   "Exits 0 after a landing and disarm.")
+    p.add_argument("--config", type=Path, default=None, help="configuration YAML (control: and node: sections)")
+    p.add_argument("--connection", default=None, help="udpin:127.0.0.1:14540 (default), udpout:HOST:PORT, "
+                                                      "tcp:HOST:PORT, serial:/dev/ttyAMA0:921600, /dev/ttyACM0")
+    p.add_argument("--target-system", type=bounded(int, 1, 255), default=None, help="PX4 system id to fly")
+    p.add_argument("--pose", choices=["mavlink", "sitl"], default=None,
+                   help="position source (default mavlink; sitl with --sitl)")
+    p.add_argument("--controller", choices=["stsmc", "pid"], default=None)
+    p.add_argument("--rate-hz", type=bounded(float, 10, 500), default=None, help="control loop rate (default 100)")
+    p.add_argument("--mission", type=Path, default=None, help="mission YAML (overrides the trajectory flags)")
+    p.add_argument("--trajectory", choices=["helix", "circle", "figure8", "hover"], default=None)
+    p.add_argument("--radius-m", type=bounded(float, 0, 50), default=None)
+    p.add_argument("--pitch-m", type=bounded(float, -5, 5), default=None, help="helix climb per radian")
+    p.add_argument("--omega-rad-s", type=bounded(float, 0, 10, lo_open=True), default=None)
+    p.add_argument("--altitude-m", type=bounded(float, 0.2, 50), default=None, help="above the take-off point")
+    p.add_argument("--duration-s", type=bounded(float, 0, 3600, lo_open=True), default=None)
+    p.add_argument("--sitl", action="store_true", help="dry run: start the simulated PX4 and fly against it")
+    p.add_argument("--sitl-scenario", default=None, help="simulator scenario YAML for --sitl")
+    p.add_argument("--paper-disturbance", action="store_true", help="--sitl: add the paper's (0.6, 0.4, 0.2) sin t")
+    p.add_argument("--speed", default="1", help="--sitl: 1 real time, k faster, max = in-process lockstep")
+    p.add_argument("--log", type=Path, default=None, help="flight log CSV (default flight-logs/flight-DATE.csv)")
+    p.add_argument("--out", type=Path, default=None, help="write the figures of the flight here")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_fly)
+
+
+def _cmd_fly(args) -> int:
+    from dataclasses import replace
+
+    from .config import load_config, with_overrides
+    from .node import run
+    from .node.mission import Mission, load_mission
+
+    cfg = load_config(args.config)
+    node_kw = {}
+    if args.connection:
+        node_kw["connection"] = args.connection
+    if args.target_system:
+        node_kw["target_system"] = args.target_system
+    pose = args.pose or ("sitl" if args.sitl else None)
+    if pose:
+        node_kw["pose"] = pose
+    cfg = replace(cfg, node=replace(cfg.node, **node_kw),
+                  control=with_overrides(cfg.control, rate_hz=args.rate_hz, controller=args.controller))
+    if args.mission is not None:
+        mission = load_mission(args.mission)
+    else:
+        m = Mission()
+        mission = replace(m, **{k: v for k, v in dict(
+            trajectory=args.trajectory, radius_m=args.radius_m, pitch_m=args.pitch_m, omega_rad_s=args.omega_rad_s,
+            altitude_m=args.altitude_m, duration_s=args.duration_s).items() if v is not None})
+    log_path = args.log or run.default_log_path(cfg)
+    controller = cfg.control.controller
+    if args.sitl:
+        if args.speed == "max":
+            from sitl.scenario import load_scenario
+            sc = load_scenario(args.sitl_scenario)
+            if args.paper_disturbance:
+                from sitl.disturbances import DisturbanceConfig
+                sc = replace(sc, disturbance=replace(sc.disturbance, sinusoid_amplitude_mps2=(0.6, 0.4, 0.2)))
+            result = run.lockstep(cfg, mission, log_path, controller, args.quiet, sc)
+        else:
+            try:
+                speed = float(args.speed)
+                assert speed > 0
+            except (ValueError, AssertionError):
+                raise UserError(f"--speed takes a positive number or 'max', got {args.speed!r}")
+            result = run.dry_run(cfg, mission, log_path, controller, args.quiet, args.sitl_scenario, speed,
+                                 args.paper_disturbance)
+    else:
+        if cfg.node.pose == "sitl":
+            raise UserError("--pose sitl reads the simulator's ground truth: use it with --sitl")
+        result = run.fly(cfg, mission, __import__("clover_stsmc.clock", fromlist=["MonotonicClock"]).MonotonicClock(),
+                         log_path, controller, args.quiet)
+    figs = []
+    if args.out is not None:
+        from .plot import plot_log
+        figs = plot_log(result.log_path, args.out)
+    if not args.quiet or result.exit_code != 0:
+        for line in run.summary_lines(result, controller):
+            print(line)
+        if figs:
+            print(f"figures: {args.out}/")
+    return result.exit_code
+
+
+def _add_plot(sub):
+    p = sub.add_parser("plot", help="draw the paper-style figures of a flight log")
+    p.add_argument("log", type=Path)
+    p.add_argument("--out", type=Path, default=None, help="folder for the figures (default: beside the log)")
+    p.set_defaults(func=_cmd_plot)
+
+
+def _cmd_plot(args) -> int:
+    from .plot import plot_log
+    out = args.out or args.log.with_suffix("")
+    figs = plot_log(args.log, out)
+    print(f"figures: {', '.join(str(f) for f in figs)}")
+    return 0
+
+
 def _add_sitl(sub):
     # Listed for --help; main() forwards `sitl ...` whole, since argparse cannot pass options through.
     sub.add_parser("sitl", help="run the simulated PX4 autopilot (same as python -m sitl)", add_help=False)
@@ -124,6 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"clover-stsmc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_sim(sub)
+    _add_fly(sub)
+    _add_plot(sub)
     _add_sitl(sub)
     return parser
 

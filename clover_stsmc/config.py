@@ -56,10 +56,64 @@ class ControlConfig:
         return 1.0 / self.rate_hz
 
 
+POSE_SOURCES = ("mavlink", "sitl", "aruco")
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    connection: str = "udpin:127.0.0.1:14540"  # PX4 SITL's offboard port; the Clover: serial:/dev/ttyAMA0:921600
+    system_id: int = 1
+    component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: int = 0  # 0: the first PX4 that heartbeats
+    pose: str = "mavlink"
+    pose_coast_s: float = 0.25  # pose older than this: the observer coasts, integrators held
+    pose_timeout_s: float = 1.0  # older than this: hand over to PX4 (on_pose_loss)
+    on_pose_loss: str = "land"  # land (AUTO.LAND) or hold (AUTO.LOITER)
+    heartbeat_timeout_s: float = 2.0
+    preflight_timeout_s: float = 15.0
+    min_battery_pct: float = 20.0
+    max_preflight_tilt_deg: float = 20.0
+    preroll_s: float = 1.0  # setpoints streamed before asking for OFFBOARD
+    land_timeout_s: float = 90.0
+    log_dir: str = "flight-logs"
+    sitl_pose_noise_m: float = 0.0
+    sitl_pose_latency_s: float = 0.0
+    sitl_pose_rate_hz: float = 50.0
+
+
 @dataclass(frozen=True)
 class Config:
     control: ControlConfig = ControlConfig()
+    node: NodeConfig = NodeConfig()
     source: str = "<defaults>"
+
+
+def parse_node(f: Fields) -> NodeConfig:
+    d = NodeConfig()
+    cfg = NodeConfig(
+        connection=f.text("connection", d.connection),
+        system_id=f.number("system_id", d.system_id, 1, 255, integer=True),
+        component_id=f.number("component_id", d.component_id, 1, 255, integer=True),
+        target_system=f.number("target_system", d.target_system, 0, 255, integer=True),
+        pose=f.choice("pose", d.pose, POSE_SOURCES),
+        pose_coast_s=f.number("pose_coast_s", d.pose_coast_s, 0.0, 10.0, lo_open=True),
+        pose_timeout_s=f.number("pose_timeout_s", d.pose_timeout_s, 0.05, 30.0),
+        on_pose_loss=f.choice("on_pose_loss", d.on_pose_loss, ("land", "hold")),
+        heartbeat_timeout_s=f.number("heartbeat_timeout_s", d.heartbeat_timeout_s, 0.5, 30.0),
+        preflight_timeout_s=f.number("preflight_timeout_s", d.preflight_timeout_s, 1.0, 600.0),
+        min_battery_pct=f.number("min_battery_pct", d.min_battery_pct, 0.0, 100.0),
+        max_preflight_tilt_deg=f.number("max_preflight_tilt_deg", d.max_preflight_tilt_deg, 1.0, 60.0),
+        preroll_s=f.number("preroll_s", d.preroll_s, 0.2, 10.0),
+        land_timeout_s=f.number("land_timeout_s", d.land_timeout_s, 5.0, 3600.0),
+        log_dir=f.text("log_dir", d.log_dir),
+        sitl_pose_noise_m=f.number("sitl_pose_noise_m", d.sitl_pose_noise_m, 0.0, 1.0),
+        sitl_pose_latency_s=f.number("sitl_pose_latency_s", d.sitl_pose_latency_s, 0.0, 1.0),
+        sitl_pose_rate_hz=f.number("sitl_pose_rate_hz", d.sitl_pose_rate_hz, 1.0, 1000.0),
+    )
+    f.done()
+    if cfg.pose_coast_s >= cfg.pose_timeout_s:
+        f.fail("pose_coast_s", f"must be below pose_timeout_s ({cfg.pose_timeout_s:g}), got {cfg.pose_coast_s:g}")
+    return cfg
 
 
 def parse_control(f: Fields) -> ControlConfig:
@@ -105,8 +159,9 @@ def load_config(path: str | Path | None) -> Config:
     src = str(path)
     root = Fields(load_yaml(path, "configuration"), src, "")
     control = parse_control(root.sub("control"))
+    node = parse_node(root.sub("node"))
     root.done()
-    return Config(control=control, source=src)
+    return Config(control=control, node=node, source=src)
 
 
 def with_overrides(cfg: ControlConfig, **kw) -> ControlConfig:

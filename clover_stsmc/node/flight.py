@@ -1,0 +1,493 @@
+"""The flight: a state machine on a fixed-rate loop with an injected clock.
+
+    WAIT_LINK -> PREFLIGHT -> PREROLL -> OFFBOARD -> ARMING -> TAKEOFF -> FLY -> LANDING -> LANDED_WAIT -> DONE
+
+Every transition is logged with its reason. The loop: pose in -> HOSMO ->
+controller -> decoupling -> SET_ATTITUDE_TARGET out. Whatever happens, the
+node never just stops streaming while it owns the vehicle in the air: it
+keeps sending setpoints until PX4 confirms the mode it handed over to, or
+the pilot took the vehicle (then it stops at once and never takes it back).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..config import Config, build_controller, with_overrides
+from ..control import async_observer as AO
+from ..control.controller import Reference
+from ..geometry import G_MPS2, euler_to_quat
+from .link import Link
+from .log import FlightLog
+from .mission import FlightPlan, Mission, plan
+
+# States
+WAIT_LINK, PREFLIGHT, PREROLL, OFFBOARD, ARMING = "WAIT_LINK", "PREFLIGHT", "PREROLL", "OFFBOARD", "ARMING"
+TAKEOFF, FLY, LANDING, LANDED_WAIT, DONE = "TAKEOFF", "FLY", "LANDING", "LANDED_WAIT", "DONE"
+HANDOVER, FAILED, PILOT, LINK_LOST = "HANDOVER", "FAILED", "PILOT", "LINK_LOST"
+TERMINAL = (DONE, FAILED, PILOT, LINK_LOST)
+OWNING = (TAKEOFF, FLY)  # we fly it; LANDING/HANDOVER stream until PX4 confirms
+
+EXIT_OK, EXIT_FAILED, EXIT_PILOT, EXIT_LINK, EXIT_INTERRUPTED = 0, 1, 3, 4, 130
+LANDED_ON_GROUND = 1
+THRUST_RAMP_S = 1.0
+MODE_CONFIRM_S = 3.0
+
+
+@dataclass
+class LoopStats:
+    period_s: float
+    ticks: int = 0
+    overruns: int = 0
+    starts: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        if len(self.starts) < 3:
+            return {"ticks": self.ticks, "overruns": self.overruns}
+        d = np.diff(np.asarray(self.starts))
+        err = np.abs(d - self.period_s)
+        return {
+            "ticks": self.ticks, "overruns": self.overruns,
+            "rate_hz": float(1.0 / d.mean()),
+            "period_error_p50_ms": float(np.percentile(err, 50) * 1e3),
+            "period_error_p99_ms": float(np.percentile(err, 99) * 1e3),
+        }
+
+
+@dataclass
+class FlightResult:
+    exit_code: int
+    state: str
+    reason: str
+    log_path: str
+    loop: dict
+    transitions: list
+    rms_error_m: float | None = None
+    max_error_m: float | None = None
+
+
+class Node:
+    def __init__(self, cfg: Config, link: Link, pose, mission: Mission, clock, log: FlightLog,
+                 controller: str | None = None, status=None):
+        self.cfg, self.link, self.pose, self.mission, self.clock, self.log = cfg, link, pose, mission, clock, log
+        self.controller_name = controller or cfg.control.controller
+        self.status = status
+        self.state = WAIT_LINK
+        self.reason = "starting"
+        self.exit_code = EXIT_OK
+        self.transitions: list[tuple[float, str, str, str]] = []
+        self.t0 = None
+        self.t_state = 0.0
+        self.anchor = None
+        self.last_meas_t = -math.inf
+        self.meas_period_s = 0.05
+        self.ctrl = None
+        self.ctrl_state = None
+        self.plan: FlightPlan | None = None
+        self.t_armed = None
+        self.home_yaw = 0.0
+        self.hover_thrust = cfg.control.limits.hover_thrust
+        self.tilt_max_deg = cfg.control.limits.tilt_max_deg
+        self.params_asked_t = -math.inf
+        self.handover_mode = "AUTO.LAND"
+        self.handover_asked_t = -math.inf
+        self.requested_mode = None
+        self.interrupts = 0
+        self.last_sp = None
+        self.errors_m: list[float] = []
+        self.stats = LoopStats(1.0 / cfg.control.rate_hz)
+        self.row: dict = {}
+
+    # ------------------------------------------------------------------ bookkeeping
+    def goto(self, now: float, state: str, reason: str, exit_code: int | None = None):
+        if exit_code is not None:
+            self.exit_code = exit_code
+        self.transitions.append((now, self.state, state, reason))
+        if self.status is not None:
+            self.status.transition(now, self.state, state, reason)
+        self.state, self.reason, self.t_state = state, reason, now
+        self.log.flush(now)
+
+    def in_state_for(self, now: float) -> float:
+        return now - self.t_state
+
+    def pose_age(self, now: float) -> float:
+        return now - self.last_meas_t
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> FlightResult:
+        handlers = self._install_signals()
+        try:
+            period = self.stats.period_s
+            next_t = self.clock.now()
+            while self.state not in TERMINAL:
+                start = self.clock.now()
+                self.stats.starts.append(start)
+                self.stats.ticks += 1
+                self.tick(start)
+                next_t += period
+                late = self.clock.now() - next_t
+                if late > 0:
+                    self.stats.overruns += 1  # counted, never absorbed silently
+                    next_t = self.clock.now()
+                self.clock.sleep_until(next_t)
+            self.log.flush(self.clock.now())
+        finally:
+            self._restore_signals(handlers)
+        return FlightResult(self.exit_code, self.state, self.reason, str(self.log.path), self.stats.summary(),
+                            self.transitions,
+                            float(np.sqrt(np.mean(np.square(self.errors_m)))) if self.errors_m else None,
+                            float(np.max(self.errors_m)) if self.errors_m else None)
+
+    def _install_signals(self):
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        def on_signal(signum, frame):
+            self.interrupts += 1
+        return {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _restore_signals(self, handlers):
+        if handlers:
+            for s, h in handlers.items():
+                signal.signal(s, h)
+
+    def tick(self, now: float):
+        if self.t0 is None:
+            self.t0 = now
+        dt_loop = self.stats.period_s
+        self.row = {"t_s": now, "state": self.state, "overrun": self.stats.overruns,
+                    "loop_dt_s": (now - self.stats.starts[-2]) if len(self.stats.starts) > 1 else dt_loop}
+        try:
+            self.link.poll(now)
+            self._take_measurements(now)
+            self._step_state(now)
+        except Exception as exc:  # noqa: BLE001 - a bug must not end the stream while we own the vehicle
+            self._emergency(now, f"internal error: {type(exc).__name__}: {exc}")
+        tel = self.link.tel
+        self.row.update(mode=tel.mode, armed=tel.armed, pose_age_s=min(self.pose_age(now), 1e3))
+        self.log.write(self.row, now)
+        if self.status is not None:
+            self.status.update(now, self)
+
+    def _take_measurements(self, now: float):
+        frozen = self._frozen()
+        for m in self.pose.poll(now):
+            if m.t_s <= self.last_meas_t:
+                continue
+            if self.anchor is None:
+                self.anchor = AO.start(m.t_s, [m.pos_ned_m])
+            else:
+                gains = self.ctrl.observer_gains if self.ctrl is not None else None
+                if gains is not None:
+                    self.anchor = AO.measure(self.anchor, m.t_s, [m.pos_ned_m], gains, frozen)
+                else:
+                    self.anchor = AO.start(m.t_s, [m.pos_ned_m])
+            if math.isfinite(self.last_meas_t):
+                self.meas_period_s = 0.9 * self.meas_period_s + 0.1 * min(0.2, m.t_s - self.last_meas_t)
+            self.last_meas_t = m.t_s
+            self.row.update({f"meas_{a}_m": v for a, v in zip("xyz", m.pos_ned_m)})
+
+    # ------------------------------------------------------------------ states
+    def _step_state(self, now: float):
+        tel, nc = self.link.tel, self.cfg.node
+        hb_age = self.link.heartbeat_age(now)
+        s = self.state
+        if s != WAIT_LINK and hb_age > nc.heartbeat_timeout_s and s not in TERMINAL:
+            self.goto(now, LINK_LOST, f"no heartbeat from PX4 for {hb_age:.1f} s; stopped commanding", EXIT_LINK)
+            return
+        if self.interrupts and s in (WAIT_LINK, PREFLIGHT, PREROLL, OFFBOARD, ARMING):
+            if tel.armed:
+                self.link.arm(now, False)
+            self.goto(now, FAILED, "interrupted before take-off", EXIT_INTERRUPTED)
+            return
+        if self.interrupts > 1 and s in (LANDING, HANDOVER, LANDED_WAIT):
+            self.link.set_mode(now, "AUTO.LAND")
+            self.goto(now, FAILED, "interrupted again: left PX4 landing", EXIT_INTERRUPTED)
+            return
+        getattr(self, f"_s_{s.lower()}")(now)
+
+    def _s_wait_link(self, now: float):
+        nc = self.cfg.node
+        if self.link.heartbeat_age(now) < nc.heartbeat_timeout_s:
+            M = _mav()
+            self.link.set_message_interval(now, M.MAVLINK_MSG_ID_ATTITUDE, 50.0)
+            self._ask_params(now)
+            self.goto(now, PREFLIGHT, f"PX4 system {self.link.target_system} on {self.link.url}")
+        elif now - self.t0 > nc.preflight_timeout_s:
+            self.goto(now, FAILED, f"no heartbeat from a PX4 autopilot on {self.link.url}; check the connection",
+                      EXIT_FAILED)
+
+    def _ask_params(self, now: float):
+        self.params_asked_t = now
+        for p in ("MPC_THR_HOVER", "MPC_TILTMAX_AIR"):
+            self.link.request_param(p)
+
+    def preflight_problems(self, now: float) -> list[str]:
+        tel, nc = self.link.tel, self.cfg.node
+        problems = []
+        if self.pose_age(now) > nc.pose_coast_s:
+            problems.append(f"no fresh pose from '{self.pose.name}'"
+                            + ("" if math.isinf(self.pose_age(now)) else f" (last {self.pose_age(now):.2f} s ago)"))
+        if now - tel.attitude_t > 1.0:
+            problems.append("no attitude from PX4")
+        elif max(abs(tel.roll_rad), abs(tel.pitch_rad)) > math.radians(nc.max_preflight_tilt_deg):
+            problems.append(f"vehicle tilted {math.degrees(max(abs(tel.roll_rad), abs(tel.pitch_rad))):.0f} deg")
+        if 0 <= tel.battery_pct < nc.min_battery_pct:
+            problems.append(f"battery at {tel.battery_pct} %")
+        if tel.armed:
+            problems.append("already armed")
+        if tel.landed_state not in (0, LANDED_ON_GROUND):
+            problems.append("PX4 says it is not on the ground")
+        return problems
+
+    def _s_preflight(self, now: float):
+        tel, nc = self.link.tel, self.cfg.node
+        have_params = "MPC_THR_HOVER" in tel.params
+        if not have_params and now - self.params_asked_t > 1.0 and self.in_state_for(now) < 3.0:
+            self._ask_params(now)
+        problems = self.preflight_problems(now)
+        waiting_params = not have_params and self.in_state_for(now) < 3.0
+        if not problems and not waiting_params:
+            self._setup_flight(now)
+            self.goto(now, PREROLL, "pre-flight checks passed; streaming setpoints")
+        elif now - self.t0 > nc.preflight_timeout_s:
+            self.goto(now, FAILED, "pre-flight checks failed: " + "; ".join(problems or ["parameters"]), EXIT_FAILED)
+
+    def _setup_flight(self, now: float):
+        tel, cc = self.link.tel, self.cfg.control
+        h = tel.params.get("MPC_THR_HOVER")
+        if h is not None and 0.05 < h < 0.95:
+            self.hover_thrust = float(h)
+        tilt = tel.params.get("MPC_TILTMAX_AIR")
+        if tilt is not None and 5.0 <= tilt <= 89.0:
+            self.tilt_max_deg = float(tilt)
+        ctrl_cfg = with_overrides(cc, limits=replace(cc.limits, tilt_max_deg=self.tilt_max_deg))
+        self.ctrl = build_controller(ctrl_cfg, 1, self.controller_name, hover_thrust=self.hover_thrust)
+        home = self.anchor.pos_meas_m[0].copy()
+        self.home_yaw = tel.yaw_rad
+        self.plan = plan(self.mission, home)
+        self.ctrl_state = self.ctrl.init_state(home[None])
+
+    def _idle_setpoint(self, now: float):
+        """Level at the current heading, no thrust: proof of life while disarmed."""
+        q = euler_to_quat(0.0, 0.0, self.home_yaw)
+        self._send(now, q, 0.0)
+
+    def _s_preroll(self, now: float):
+        self._idle_setpoint(now)
+        if self.in_state_for(now) >= self.cfg.node.preroll_s:
+            self.link.set_mode(now, "OFFBOARD")
+            self.requested_mode = "OFFBOARD"
+            self.goto(now, OFFBOARD, "requested OFFBOARD")
+
+    def _s_offboard(self, now: float):
+        self._idle_setpoint(now)
+        M = _mav()
+        res = self.link.result(M.MAV_CMD_DO_SET_MODE)
+        if self.link.tel.mode == "OFFBOARD":
+            self.link.arm(now, True)
+            self.goto(now, ARMING, "PX4 in OFFBOARD; arming")
+        elif res is not None and res != M.MAV_RESULT_ACCEPTED:
+            self.goto(now, FAILED, f"OFFBOARD refused: {self.link.describe_result(M.MAV_CMD_DO_SET_MODE)}",
+                      EXIT_FAILED)
+        elif self.in_state_for(now) > MODE_CONFIRM_S:
+            self.goto(now, FAILED, "PX4 did not enter OFFBOARD", EXIT_FAILED)
+
+    def _s_arming(self, now: float):
+        M = _mav()
+        res = self.link.result(M.MAV_CMD_COMPONENT_ARM_DISARM)
+        if self.link.tel.armed:
+            self.t_armed = now
+            self.goto(now, TAKEOFF, f"armed; taking off to {self.mission.altitude_m:g} m")
+            self._control(now)
+            return
+        self._idle_setpoint(now)
+        if res is not None and res != M.MAV_RESULT_ACCEPTED:
+            self.goto(now, FAILED, f"arming refused: {self.link.describe_result(M.MAV_CMD_COMPONENT_ARM_DISARM)}",
+                      EXIT_FAILED)
+        elif self.in_state_for(now) > MODE_CONFIRM_S:
+            self.goto(now, FAILED, "PX4 did not arm", EXIT_FAILED)
+
+    def _owning_checks(self, now: float) -> bool:
+        """False when the vehicle is no longer ours to fly (and the state changed)."""
+        tel, nc = self.link.tel, self.cfg.node
+        if tel.mode != "OFFBOARD":
+            self.goto(now, PILOT, f"PX4 left OFFBOARD for {tel.mode} (pilot or failsafe); stopped streaming",
+                      EXIT_PILOT)
+            return False
+        if not tel.armed:
+            self.goto(now, FAILED, "PX4 disarmed the vehicle", EXIT_FAILED)
+            return False
+        if self.pose_age(now) > nc.pose_timeout_s:
+            self.handover_mode = "AUTO.LAND" if nc.on_pose_loss == "land" else "AUTO.LOITER"
+            self.exit_code = EXIT_FAILED
+            self._request_handover(now)
+            self.goto(now, HANDOVER, f"pose lost for {self.pose_age(now):.2f} s; handing over to {self.handover_mode}")
+            self._control(now)
+            return False
+        if self.interrupts:
+            self.handover_mode = "AUTO.LAND"
+            self._request_handover(now)
+            self.goto(now, LANDING, "interrupted: landing")
+            self._control(now)
+            return False
+        return True
+
+    def _flight_time(self, now: float) -> float:
+        return max(0.0, now - self.t_armed - THRUST_RAMP_S)
+
+    def _s_takeoff(self, now: float):
+        if not self._owning_checks(now):
+            return
+        self._control(now)
+        if self._flight_time(now) >= self.plan.takeoff_s:
+            self.goto(now, FLY, f"flying {self.mission.describe()}")
+
+    def _s_fly(self, now: float):
+        if not self._owning_checks(now):
+            return
+        self._control(now)
+        if self._flight_time(now) >= self.plan.takeoff_s + self.plan.fly_s:
+            self.handover_mode = "AUTO.LAND"
+            self._request_handover(now)
+            self.goto(now, LANDING, "trajectory done; PX4 lands")
+
+    def _request_handover(self, now: float):
+        self.handover_asked_t = now
+        self.requested_mode = self.handover_mode
+        self.link.set_mode(now, self.handover_mode)
+
+    def _s_landing(self, now: float):
+        self._handing_over(now, then=LANDED_WAIT)
+
+    def _s_handover(self, now: float):
+        if self.handover_mode == "AUTO.LOITER":
+            self._handing_over(now, then=FAILED)
+        else:
+            self._handing_over(now, then=LANDED_WAIT)
+
+    def _handing_over(self, now: float, then: str):
+        tel = self.link.tel
+        if tel.mode == self.handover_mode:
+            reason = f"PX4 in {tel.mode}; stopped streaming"
+            self.goto(now, then, reason, self.exit_code if then != FAILED else EXIT_FAILED)
+            return
+        if tel.mode != "OFFBOARD":
+            self.goto(now, PILOT, f"PX4 went to {tel.mode} instead of {self.handover_mode}; stopped streaming",
+                      EXIT_PILOT)
+            return
+        self._control(now, hold=True)  # keep the stream until PX4 confirms
+        if now - self.handover_asked_t > 1.0:
+            self._request_handover(now)
+
+    def _s_landed_wait(self, now: float):
+        tel = self.link.tel
+        if not tel.armed:
+            self.goto(now, DONE, "landed and disarmed", self.exit_code)
+        elif tel.mode not in ("AUTO.LAND",):
+            self.goto(now, PILOT, f"PX4 left AUTO.LAND for {tel.mode} during the landing", EXIT_PILOT)
+        elif self.in_state_for(now) > self.cfg.node.land_timeout_s:
+            self.goto(now, FAILED, "landing took too long; PX4 still has the vehicle", EXIT_FAILED)
+
+    # ------------------------------------------------------------------ control
+    def _frozen(self) -> bool:
+        """Hold the integrators before lift-off: the floor's reaction is no disturbance to learn."""
+        if self.state in (FLY, LANDING, HANDOVER):
+            return False
+        if self.state != TAKEOFF:
+            return True
+        landed = self.link.tel.landed_state
+        if landed:  # PX4's land detector, when it reports one
+            return landed == LANDED_ON_GROUND
+        return self.anchor.pos_meas_m[0, 2] > self.plan.home_ned_m[2] - 0.05
+
+    def _control(self, now: float, hold: bool = False):
+        frozen = self._frozen()
+        coasting = self.pose_age(now) > self.cfg.node.pose_coast_s
+        gains = self.ctrl.observer_gains
+        est = AO.estimate(self.anchor, now, gains, frozen or coasting, max_correction_s=2.0 * self.meas_period_s)
+        if hold and self.last_sp is not None:
+            t_plan = self._hold_t
+        else:
+            t_plan = self._flight_time(now)
+            self._hold_t = t_plan
+        ref_s = self.plan.sample(t_plan)
+        zero = np.zeros((1, 3))
+        ref = Reference(ref_s.pos_m[None], zero if hold else ref_s.vel_mps[None], zero if hold else ref_s.acc_mps2[None])
+        st = replace(self.ctrl_state, observer=est)
+        st_new, out = self.ctrl.step(st, est.pos_m, ref, np.array([self.home_yaw]), self.stats.period_s,
+                                     np.array([1.0 if (frozen or coasting) else 0.0]))
+        self.ctrl_state = st_new
+        sp = out.setpoint
+        thrust = float(sp.thrust[0])
+        ramp = min(1.0, (now - self.t_armed) / THRUST_RAMP_S) if self.t_armed is not None else 1.0
+        thrust *= ramp
+        u_app = zero if frozen else self._achieved_acceleration(now, thrust, sp.u_applied_mps2)
+        self.anchor = AO.applied(self.anchor, now, u_app)
+        self._send(now, sp.q[0], thrust)
+        err = float(np.linalg.norm(est.pos_m[0] - ref_s.pos_m))
+        if self.state == FLY:
+            self.errors_m.append(float(np.linalg.norm(self.anchor.pos_meas_m[0] - ref_s.pos_m)))
+        r = self.row
+        for k, a in enumerate("xyz"):
+            r[f"ref_{a}_m"], r[f"ref_v{a}_mps"] = ref_s.pos_m[k], ref_s.vel_mps[k]
+            r[f"est_{a}_m"], r[f"est_v{a}_mps"] = est.pos_m[0, k], est.vel_mps[0, k]
+            r[f"dist_{a}_mps2"] = est.dist_mps2[0, k]
+            r[f"s_{a}"], r[f"u_cmd_{a}_mps2"], r[f"u_{a}_mps2"] = out.sliding[0, k], out.u_cmd_mps2[0, k], u_app[0, k]
+        r["roll_sp_rad"], r["pitch_sp_rad"], r["yaw_sp_rad"] = sp.rpy_rad[0]
+        r["thrust_sp"] = thrust
+        self.row["est_error_m"] = err
+
+    def _achieved_acceleration(self, now: float, thrust: float, fallback):
+        """What the vehicle accelerates with: the measured attitude's thrust axis, not the setpoint's.
+
+        PX4's attitude loop takes ~0.15 s to follow a setpoint; the paper's model
+        (24) assumes it is instant. Fed the setpoint's acceleration, the observer
+        would take that lag for a disturbance and the cancellation would limit-
+        cycle. With the measured attitude the observer's input is the real one.
+        """
+        tel = self.link.tel
+        if now - tel.attitude_t > 0.1:
+            return fallback
+        cr, sr = math.cos(tel.roll_rad), math.sin(tel.roll_rad)
+        cp, sp_ = math.cos(tel.pitch_rad), math.sin(tel.pitch_rad)
+        cy, sy = math.cos(tel.yaw_rad), math.sin(tel.yaw_rad)
+        re3 = np.array([cy * sp_ * cr + sy * sr, sy * sp_ * cr - cy * sr, cp * cr])
+        t = thrust * G_MPS2 / self.hover_thrust
+        acc = -t * re3
+        acc[2] += G_MPS2
+        return acc[None]
+
+    def _send(self, now: float, q, thrust: float):
+        self.last_sp = (tuple(float(x) for x in q), float(thrust))
+        self.link.send_attitude_target(now, q, thrust)
+        self.row["streaming"] = 1
+
+    def _emergency(self, now: float, why: str):
+        """Something broke inside the node: hand the vehicle to PX4's LAND, keep streaming a level hover."""
+        print(f"clover-stsmc: {why}", file=sys.stderr)
+        if self.state in OWNING or self.state in (LANDING, HANDOVER):
+            q = euler_to_quat(0.0, 0.0, self.home_yaw)
+            self.link.send_attitude_target(now, q, self.hover_thrust)
+            if self.state in OWNING:
+                self.handover_mode = "AUTO.LAND"
+                self._request_handover(now)
+                self.goto(now, HANDOVER, why, EXIT_FAILED)
+            elif self.link.tel.mode == self.handover_mode:
+                self.goto(now, LANDED_WAIT if self.handover_mode == "AUTO.LAND" else FAILED, why, EXIT_FAILED)
+            elif now - self.handover_asked_t > 1.0:
+                self._request_handover(now)
+        elif self.state not in TERMINAL:
+            self.goto(now, FAILED, why, EXIT_FAILED)
+
+
+def _mav():
+    from .link import M
+    return M

@@ -1,0 +1,256 @@
+"""The node's MAVLink link to PX4 (pymavlink): connection strings, identity, target selection,
+telemetry it needs, commands with acknowledgements and retries, parameters, setpoints.
+
+Non-blocking throughout: the control loop calls `poll(now)` once a tick.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")  # PX4 speaks MAVLink 2; pymavlink reads this at import
+from pymavlink import mavutil  # noqa: E402
+
+from ..errors import UserError  # noqa: E402
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier without the variable
+    os.environ["MAVLINK20"] = "1"
+    mavutil.set_dialect("common")
+M = mavutil.mavlink
+
+PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
+PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW",
+                9: "PRECLAND"}
+MODE_CODES = {"OFFBOARD": (6, 0), "AUTO.LAND": (4, 6), "AUTO.LOITER": (4, 3), "POSCTL": (3, 0)}
+RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+                5: "IN_PROGRESS", 6: "CANCELLED"}
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN.get(main, f"MODE{main}")
+    if main == 4:
+        name += "." + PX4_AUTO_SUB.get(sub, str(sub))
+    return name
+
+
+def parse_connection(url: str) -> tuple[str, int | None]:
+    """PX4 users' connection strings -> (pymavlink device, baud)."""
+    u = url.strip()
+    if u.startswith("serial:"):
+        rest = u[len("serial:"):]
+        dev, _, baud = rest.rpartition(":")
+        if not dev or not baud.isdigit():
+            raise UserError(f"connection {url!r}: serial takes serial:DEVICE:BAUD, e.g. serial:/dev/ttyAMA0:921600")
+        return dev, int(baud)
+    if u.startswith("/dev/"):
+        dev, _, baud = u.partition(":")
+        return dev, int(baud) if baud.isdigit() else 57600
+    for scheme in ("udpin:", "udpout:", "tcp:", "udp:"):
+        if u.startswith(scheme):
+            host, _, port = u[len(scheme):].rpartition(":")
+            if not port.isdigit() or not (0 <= int(port) <= 65535):
+                raise UserError(f"connection {url!r}: expected {scheme}HOST:PORT, e.g. {scheme}127.0.0.1:14540")
+            if scheme == "udpin:" and not host:
+                host = "127.0.0.1"  # loopback unless the user names another address
+            return f"{scheme}{host}:{port}", None
+    raise UserError(f"connection {url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+                    f"serial:DEVICE:BAUD or /dev/ttyACM0")
+
+
+@dataclass
+class Telemetry:
+    """What the node knows of the autopilot, with the node-clock time each item arrived."""
+
+    heartbeat_t: float = -math.inf
+    armed: bool = False
+    mode: str = "UNKNOWN"
+    system_status: int = 0
+    landed_state: int = 0  # MAV_LANDED_STATE, 0 = undefined
+    attitude_t: float = -math.inf
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    local_t: float = -math.inf
+    local_pos_ned_m: tuple = (0.0, 0.0, 0.0)
+    local_vel_ned_mps: tuple = (0.0, 0.0, 0.0)
+    battery_pct: int = -1
+    params: dict = field(default_factory=dict)
+    statustext: list = field(default_factory=list)
+    boot_ms: int = 0
+    reboots: int = 0
+
+
+@dataclass
+class PendingCommand:
+    command: int
+    params: list
+    sent_t: float
+    tries: int = 1
+    result: int | None = None
+
+
+class Link:
+    RETRY_S = 0.5
+    MAX_TRIES = 4
+
+    def __init__(self, url: str, system_id: int = 1, component_id: int = 191, target_system: int | None = None,
+                 heartbeat_hz: float = 1.0):
+        device, baud = parse_connection(url)
+        try:
+            kw = {"baud": baud} if baud else {}
+            self.conn = mavutil.mavlink_connection(device, source_system=system_id, source_component=component_id,
+                                                   autoreconnect=True, **kw)
+        except OSError as exc:
+            raise UserError(f"connection {url!r}: {exc.strerror or exc}; is the port free and the device there?")
+        self.conn.mav.robust_parsing = True
+        self.url = url
+        self.target_system = target_system
+        self.target_component = 1
+        self.tel = Telemetry()
+        self.pending: dict[int, PendingCommand] = {}
+        self.done: dict[int, PendingCommand] = {}
+        self._hb_next = -math.inf
+        self._hb_period = 1.0 / heartbeat_hz
+        self.bad_messages = 0
+        self.listeners = []  # callables(msg, now) for pose sources that read MAVLink
+
+    # ------------------------------------------------------------------ receive
+    def poll(self, now: float):
+        if now >= self._hb_next:
+            self._hb_next = now + self._hb_period
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         M.MAV_STATE_ACTIVE)
+        for _ in range(2000):
+            try:
+                msg = self.conn.recv_msg()
+            except (OSError, ValueError, IndexError, TypeError):
+                self.bad_messages += 1
+                continue
+            if msg is None:
+                break
+            self._handle(msg, now)
+        self._retry(now)
+
+    def _handle(self, msg, now: float):
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.bad_messages += 1
+            return
+        src = msg.get_srcSystem()
+        if kind == "HEARTBEAT":
+            if self.target_system is None:
+                if msg.autopilot != M.MAV_AUTOPILOT_PX4 or msg.type in (M.MAV_TYPE_GCS, M.MAV_TYPE_ONBOARD_CONTROLLER):
+                    return
+                self.target_system, self.target_component = src, msg.get_srcComponent()
+            if src != self.target_system or msg.autopilot != M.MAV_AUTOPILOT_PX4:
+                return
+            self.tel.heartbeat_t = now
+            self.tel.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.tel.mode = px4_mode_name(msg.custom_mode) if msg.base_mode & 1 else "UNKNOWN"
+            self.tel.system_status = msg.system_status
+            return
+        if self.target_system is None or src != self.target_system:
+            return  # only the autopilot we fly
+        for listener in self.listeners:
+            listener(msg, now)
+        if kind == "ATTITUDE":
+            vals = (msg.roll, msg.pitch, msg.yaw)
+            if all(math.isfinite(v) for v in vals):
+                self.tel.attitude_t = now
+                self.tel.roll_rad, self.tel.pitch_rad, self.tel.yaw_rad = vals
+                if msg.time_boot_ms + 5000 < self.tel.boot_ms:  # time went backwards: it rebooted
+                    self.tel.reboots += 1
+                self.tel.boot_ms = msg.time_boot_ms
+        elif kind == "LOCAL_POSITION_NED":
+            vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            if all(math.isfinite(v) for v in vals):
+                self.tel.local_t = now
+                self.tel.local_pos_ned_m = vals[:3]
+                self.tel.local_vel_ned_mps = vals[3:]
+        elif kind == "EXTENDED_SYS_STATE":
+            self.tel.landed_state = msg.landed_state
+        elif kind == "SYS_STATUS":
+            self.tel.battery_pct = msg.battery_remaining
+        elif kind == "STATUSTEXT":
+            self.tel.statustext.append((now, msg.severity, msg.text))
+            self.tel.statustext[:] = self.tel.statustext[-50:]
+        elif kind == "PARAM_VALUE":
+            self.tel.params[msg.param_id] = msg.param_value
+        elif kind == "COMMAND_ACK":
+            pc = self.pending.get(msg.command)
+            if pc is not None and msg.result != M.MAV_RESULT_IN_PROGRESS:
+                pc.result = msg.result
+                self.done[msg.command] = self.pending.pop(msg.command)
+
+    # ------------------------------------------------------------------ send
+    def command(self, now: float, command: int, *params):
+        """Send a COMMAND_LONG; `result(command)` tells how it went. Replaces a pending one."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self.done.pop(command, None)
+        self.pending[command] = PendingCommand(command, p, now)
+        self._send_command(command, p, 0)
+
+    def _send_command(self, command, p, confirmation):
+        if self.target_system is None:
+            return
+        self.conn.mav.command_long_send(self.target_system, self.target_component, command, confirmation, *p)
+
+    def _retry(self, now: float):
+        for cmd, pc in list(self.pending.items()):
+            if now - pc.sent_t >= self.RETRY_S:
+                if pc.tries >= self.MAX_TRIES:
+                    pc.result = -1  # no answer
+                    self.done[cmd] = self.pending.pop(cmd)
+                    continue
+                pc.tries += 1
+                pc.sent_t = now
+                self._send_command(cmd, pc.params, pc.tries - 1)
+
+    def result(self, command: int) -> int | None:
+        """None while waiting; MAV_RESULT when answered; -1 when it never was."""
+        pc = self.done.get(command)
+        return None if pc is None else pc.result
+
+    def describe_result(self, command: int) -> str:
+        r = self.result(command)
+        if r is None:
+            return "waiting"
+        if r == -1:
+            return "no acknowledgement"
+        text = RESULT_NAMES.get(r, str(r))
+        recent = [t for _, sev, t in self.tel.statustext[-3:] if sev <= M.MAV_SEVERITY_WARNING]
+        return f"{text}" + (f" ({recent[-1]})" if recent else "")
+
+    def arm(self, now: float, arm: bool = True, force: bool = False):
+        self.command(now, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, 21196.0 if force else 0.0)
+
+    def set_mode(self, now: float, name: str):
+        main, sub = MODE_CODES[name]
+        self.command(now, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    def set_message_interval(self, now: float, msg_id: int, rate_hz: float):
+        self.command(now, M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+
+    def request_param(self, name: str):
+        if self.target_system is not None:
+            self.conn.mav.param_request_read_send(self.target_system, self.target_component, name.encode(), -1)
+
+    def send_attitude_target(self, now: float, q, thrust: float):
+        """Attitude + normalized thrust, body rates ignored (type_mask 7, as MAVSDK sends)."""
+        if self.target_system is None:
+            return
+        self.conn.mav.set_attitude_target_send(int(now * 1000) & 0xFFFFFFFF, self.target_system,
+                                               self.target_component, 7, [float(x) for x in q], 0.0, 0.0, 0.0,
+                                               float(thrust))
+
+    def heartbeat_age(self, now: float) -> float:
+        return now - self.tel.heartbeat_t
+
+    def close(self):
+        try:
+            self.conn.close()
+        except OSError:
+            pass

@@ -1,0 +1,88 @@
+"""The flight log: CSV, one row per loop tick, flushed at least every second and at every transition."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+from ..errors import UserError
+
+AXES = ("x", "y", "z")
+COLUMNS = (
+    ["t_s", "state", "mode", "armed"]
+    + [f"ref_{a}_m" for a in AXES] + [f"ref_v{a}_mps" for a in AXES]
+    + [f"meas_{a}_m" for a in AXES] + ["pose_age_s"]
+    + [f"est_{a}_m" for a in AXES] + [f"est_v{a}_mps" for a in AXES] + [f"dist_{a}_mps2" for a in AXES]
+    + [f"s_{a}" for a in AXES] + [f"u_cmd_{a}_mps2" for a in AXES] + [f"u_{a}_mps2" for a in AXES]
+    + ["roll_sp_rad", "pitch_sp_rad", "yaw_sp_rad", "thrust_sp", "streaming", "loop_dt_s", "overrun"]
+)
+
+
+class FlightLog:
+    FLUSH_S = 1.0
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.f = open(self.path, "w", newline="", encoding="utf-8")
+        except OSError as exc:
+            raise UserError(f"cannot write the flight log {self.path} ({exc.strerror}); set node.log_dir")
+        self.w = csv.writer(self.f)
+        self.w.writerow(COLUMNS)
+        self.f.flush()
+        self._last_flush = -math.inf
+        self.rows = 0
+
+    def write(self, row: dict, now: float, force_flush: bool = False):
+        self.w.writerow([_fmt(row.get(c, "")) for c in COLUMNS])
+        self.rows += 1
+        if force_flush or now - self._last_flush >= self.FLUSH_S:
+            self.flush(now)
+
+    def flush(self, now: float | None = None):
+        self.f.flush()
+        if now is not None:
+            self._last_flush = now
+
+    def close(self):
+        if not self.f.closed:
+            self.f.flush()
+            self.f.close()
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, bool):
+        return int(v)
+    return v
+
+
+def read_log(path: str | Path) -> dict:
+    """Columns as lists; a row cut mid-line (a killed process) or a malformed one is skipped."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read the flight log ({exc.strerror})")
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise UserError(f"{path}: the flight log is empty")
+    if "t_s" not in header:
+        raise UserError(f"{path}: not a clover-stsmc flight log (no t_s column)")
+    cols = {h: [] for h in header}
+    for row in reader:
+        if len(row) != len(header):
+            continue
+        try:
+            float(row[header.index("t_s")])
+        except ValueError:
+            continue
+        for h, v in zip(header, row):
+            cols[h].append(v)
+    return cols

@@ -1,0 +1,142 @@
+"""Wiring the node: a real flight, the dry run against a separate sitl process, and the in-process
+lockstep run on a virtual clock (node and simulator stepped together, faster than real time)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from ..clock import MonotonicClock, VirtualClock
+from ..config import Config
+from ..errors import UserError
+from .flight import FlightResult, Node
+from .link import Link
+from .log import FlightLog
+from .mission import Mission
+from .pose import MavlinkPose, SitlTruthPose
+from .status import Status
+
+
+def default_log_path(cfg: Config) -> Path:
+    return Path(cfg.node.log_dir) / time.strftime("flight-%Y%m%d-%H%M%S.csv")
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def make_pose(cfg: Config, link: Link, truth_port: int | None):
+    kind = cfg.node.pose
+    if kind == "mavlink":
+        return MavlinkPose(link)
+    if kind == "sitl":
+        if truth_port is None:
+            raise UserError("--pose sitl reads the simulator's ground truth: use it with --sitl")
+        nc = cfg.node
+        return SitlTruthPose(truth_port, nc.sitl_pose_noise_m, nc.sitl_pose_latency_s, nc.sitl_pose_rate_hz)
+    raise UserError(f"pose source {kind!r} is not available in this version; use mavlink or sitl")
+
+
+def fly(cfg: Config, mission: Mission, clock, log_path: Path, controller: str | None = None,
+        quiet: bool = False, truth_port: int | None = None, status_stream=None) -> FlightResult:
+    nc = cfg.node
+    link = Link(nc.connection, nc.system_id, nc.component_id, nc.target_system or None)
+    pose = None
+    log = None
+    try:
+        pose = make_pose(cfg, link, truth_port)
+        log = FlightLog(log_path)
+        status = Status(quiet, status_stream)
+        node = Node(cfg, link, pose, mission, clock, log, controller, status)
+        result = node.run()
+        status.done()
+        return result
+    finally:
+        if log is not None:
+            log.close()
+        if pose is not None:
+            pose.close()
+        link.close()
+
+
+def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | None = None, quiet: bool = False,
+            scenario: str | None = None, speed: float = 1.0, paper_disturbance: bool = False) -> FlightResult:
+    """Start the simulated PX4 as its own process on free loopback ports and fly against it."""
+    node_port, truth_port = free_udp_port(), free_udp_port()
+    cmd = [sys.executable, "-m", "sitl", "--bind", "127.0.0.1:0", "--remote", f"127.0.0.1:{node_port}",
+           "--truth-port", str(truth_port), "--speed", str(speed)]
+    if scenario:
+        cmd += ["--scenario", scenario]
+    if paper_disturbance:
+        cmd += ["--paper-disturbance"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{node_port}",
+                                        preflight_timeout_s=max(cfg.node.preflight_timeout_s, 60.0)))
+        time.sleep(0.2)
+        if proc.poll() is not None:
+            raise UserError(f"the simulator did not start: {proc.stderr.read().strip()}")
+        return fly(cfg, mission, MonotonicClock(speed), log_path, controller, quiet, truth_port)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | None = None, quiet: bool = True,
+             scenario=None, on_step=None, server_hook=None) -> FlightResult:
+    """Node and simulator in one process on one virtual clock, over real UDP on loopback.
+
+    `on_step(server)` runs after every physics step (fault injection); `server_hook(server)` once at start.
+    """
+    from sitl.autopilot import Autopilot
+    from sitl.mavlink_server import Endpoint, SitlServer
+    from sitl.physics import VehicleBatch
+    from sitl.scenario import Scenario
+    from sitl.vehicle import load_airframe
+
+    sc = scenario or Scenario()
+    node_port, truth_port = free_udp_port(), free_udp_port()
+    vb = VehicleBatch(load_airframe(sc.airframe), 1, sc.rate_hz, disturbance=sc.disturbance, seed=sc.seed)
+    ap = Autopilot(vb, preflight_failure=sc.preflight_failure)
+    srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", node_port), Endpoint("127.0.0.1", truth_port),
+                     position_noise_m=sc.position_noise_m, attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed)
+    if server_hook is not None:
+        server_hook(srv)
+
+    def advance(t_s: float):
+        while srv.t_s < t_s:
+            srv.step()
+            if on_step is not None:
+                on_step(srv)
+
+    cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{node_port}"))
+    try:
+        result = fly(cfg, mission, VirtualClock(0.0, advance), log_path, controller, quiet, truth_port)
+        result.server = srv
+        return result
+    finally:
+        srv.close()
+
+
+def summary_lines(result: FlightResult, controller: str) -> list[str]:
+    lines = [f"flight: {result.state} ({result.reason}); exit {result.exit_code}"]
+    if result.rms_error_m is not None:
+        lines.append(f"tracking ({controller}): RMS {result.rms_error_m * 100:.2f} cm, max {result.max_error_m * 100:.2f} cm")
+    lp = result.loop
+    if "rate_hz" in lp:
+        lines.append(f"loop: {lp['rate_hz']:.1f} Hz, period error p50 {lp['period_error_p50_ms']:.2f} ms, "
+                     f"p99 {lp['period_error_p99_ms']:.2f} ms, overruns {lp['overruns']} of {lp['ticks']}")
+    lines.append(f"log: {result.log_path}")
+    return lines
