@@ -171,7 +171,7 @@ class Node:
         except Exception as exc:  # noqa: BLE001 - a bug must not end the stream while we own the vehicle
             self._emergency(now, f"internal error: {type(exc).__name__}: {exc}")
         tel = self.link.tel
-        self.row.update(mode=tel.mode, armed=tel.armed, pose_age_s=min(self.pose_age(now), 1e3))
+        self.row.update(state=self.state, mode=tel.mode, armed=tel.armed, pose_age_s=min(self.pose_age(now), 1e3))
         self.log.write(self.row, now)
         if self.status is not None:
             self.status.update(now, self)

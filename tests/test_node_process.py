@@ -1,0 +1,95 @@
+"""The node as users run it: real processes, real time, real UDP on 127.0.0.1."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+from clover_stsmc.node.log import read_log
+from tests.sitl_helpers import free_udp_port
+
+NODE = [sys.executable, "-m", "clover_stsmc", "fly"]
+
+
+def wait_log_state(path, state, proc, timeout=60):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else "node exited"
+        if path.exists():
+            cols = read_log(path)
+            if state in cols.get("state", []):
+                return True
+        time.sleep(0.2)
+    return False
+
+
+def test_dry_run_sigint_mid_flight_lands_then_exits_0(tmp_path):
+    log = tmp_path / "f.csv"
+    proc = subprocess.Popen(NODE + ["--sitl", "--trajectory", "hover", "--altitude-m", "1", "--duration-s", "60",
+                                    "--log", str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_log_state(log, "FLY", proc), "never reached FLY"
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "FLY -> LANDING: interrupted" in err and "LANDED_WAIT -> DONE" in err
+    assert "Traceback" not in err
+    cols = read_log(log)
+    assert cols["state"][-1] == "DONE" and cols["armed"][-1] == "0"
+
+
+def test_node_killed_in_flight_px4_failsafe_lands_it(tmp_path):
+    node_port, truth_port = free_udp_port(), free_udp_port()
+    truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    truth.bind(("127.0.0.1", truth_port))
+    truth.settimeout(0.5)
+    sim = subprocess.Popen([sys.executable, "-m", "sitl", "--bind", "127.0.0.1:0", "--remote",
+                            f"127.0.0.1:{node_port}", "--truth-port", str(truth_port)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    node = subprocess.Popen(NODE + ["--connection", f"udpin:127.0.0.1:{node_port}", "--pose", "mavlink",
+                                    "--trajectory", "hover", "--altitude-m", "1", "--duration-s", "60",
+                                    "--log", str(tmp_path / "f.csv"), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+    def latest():
+        rec = None
+        while True:
+            try:
+                rec = json.loads(truth.recv(65535))
+            except (socket.timeout, BlockingIOError):
+                return rec
+            truth.settimeout(0.0)
+
+    try:
+        deadline = time.monotonic() + 60
+        rec = None
+        while time.monotonic() < deadline:
+            truth.settimeout(0.5)
+            rec = latest() or rec
+            if rec and rec["mode"] == "OFFBOARD" and rec["pos_ned_m"][2] < -0.9:
+                break
+        assert rec and rec["pos_ned_m"][2] < -0.9, "never got airborne"
+        node.send_signal(signal.SIGKILL)
+        t_kill = rec["t_s"]
+        modes = []
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            truth.settimeout(0.5)
+            rec = latest() or rec
+            modes.append((rec["t_s"], rec["mode"]))
+            if not rec["armed"]:
+                break
+        assert not rec["armed"] and abs(rec["pos_ned_m"][2]) < 0.02, rec
+        t_land = min(t for t, m in modes if m == "AUTO.LAND")
+        assert 0.8 < t_land - t_kill < 1.8  # COM_OF_LOSS_T = 1 s
+    finally:
+        for p in (node, sim):
+            if p.poll() is None:
+                p.kill()
+        truth.close()
