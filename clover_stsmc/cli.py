@@ -194,11 +194,11 @@ def _cmd_fly(args) -> int:
     if args.out is not None:
         from .plot import plot_log
         figs = plot_log(result.log_path, args.out)
-    if not args.quiet or result.exit_code != 0:
-        for line in run.summary_lines(result, controller):
-            print(line)
-        if figs:
-            print(f"figures: {args.out}/")
+    # --quiet silences the live status; the summary is the command's result, so it always prints.
+    for line in run.summary_lines(result, controller):
+        print(line)
+    if figs:
+        print(f"figures: {args.out}/")
     return result.exit_code
 
 

@@ -122,8 +122,20 @@ class Node:
         return now - self.last_meas_t
 
     # ------------------------------------------------------------------ the loop
+    def _warm_up(self):
+        # Loading the compiled kernels takes ~150 ms on the first call; pay it before the loop
+        # starts, not in the first control tick (it showed up as the dry run's one overrun).
+        ctrl = build_controller(self.cfg.control, 1, self.controller_name)
+        z = np.zeros((1, 3))
+        st = ctrl.init_state(z)
+        ctrl.step(st, z, Reference(z, z, z), np.zeros(1), self.stats.period_s, np.zeros(1))
+        a = AO.applied(AO.start(0.0, z), 0.0, z)
+        a = AO.measure(a, 0.01, z, ctrl.observer_gains)
+        AO.estimate(a, 0.02, ctrl.observer_gains)
+
     def run(self) -> FlightResult:
         handlers = self._install_signals()
+        self._warm_up()
         try:
             period = self.stats.period_s
             next_t = self.clock.now()
