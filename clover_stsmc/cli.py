@@ -121,8 +121,11 @@ def _add_fly(sub):
     p.add_argument("--connection", default=None, help="udpin:127.0.0.1:14540 (default), udpout:HOST:PORT, "
                                                       "tcp:HOST:PORT, serial:/dev/ttyAMA0:921600, /dev/ttyACM0")
     p.add_argument("--target-system", type=bounded(int, 1, 255), default=None, help="PX4 system id to fly")
-    p.add_argument("--pose", choices=["mavlink", "sitl"], default=None,
+    p.add_argument("--pose", choices=["mavlink", "sitl", "aruco"], default=None,
                    help="position source (default mavlink; sitl with --sitl)")
+    p.add_argument("--map", default=None, help="--pose aruco: marker map (.yaml, Clover .txt, or shipped: map, cmit)")
+    p.add_argument("--camera", default=None, help="--pose aruco: /dev/video0, gst:PIPELINE, video file, image folder")
+    p.add_argument("--camera-info", default=None, help="--pose aruco: ROS camera_info YAML (default Clover 4.2)")
     p.add_argument("--controller", choices=["stsmc", "pid"], default=None)
     p.add_argument("--rate-hz", type=bounded(float, 10, 500), default=None, help="control loop rate (default 100)")
     p.add_argument("--mission", type=Path, default=None, help="mission YAML (overrides the trajectory flags)")
@@ -155,11 +158,20 @@ def _cmd_fly(args) -> int:
         node_kw["connection"] = args.connection
     if args.target_system:
         node_kw["target_system"] = args.target_system
-    pose = args.pose or ("sitl" if args.sitl else None)
+    # A map means the camera flies; a dry run without one flies on the simulator's truth.
+    pose = args.pose or ("aruco" if args.map else ("sitl" if args.sitl else None))
     if pose:
         node_kw["pose"] = pose
-    cfg = replace(cfg, node=replace(cfg.node, **node_kw),
+    vis_kw = {k: v for k, v in dict(map=args.map, camera=args.camera, camera_info=args.camera_info).items()
+              if v is not None}
+    cfg = replace(cfg, node=replace(cfg.node, **node_kw), vision=replace(cfg.vision, **vis_kw),
                   control=with_overrides(cfg.control, rate_hz=args.rate_hz, controller=args.controller))
+    if cfg.vision.map:
+        from .vision.maps import load_map
+        load_map(cfg.vision.map)  # a bad map fails here, before anything starts
+    if cfg.vision.camera_info:
+        from .vision.camera import load_camera_info
+        load_camera_info(cfg.vision.camera_info)
     if args.mission is not None:
         mission = load_mission(args.mission)
     else:
@@ -217,6 +229,119 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _add_map(sub):
+    p = sub.add_parser("map", help="marker maps: generate, convert, check, render")
+    ms = p.add_subparsers(dest="map_cmd", required=True, metavar="{generate,convert,check,render}")
+    g = ms.add_parser("generate", help="a grid map, like the Clover's genmap")
+    g.add_argument("--rows", type=int, required=True)
+    g.add_argument("--cols", type=int, required=True)
+    g.add_argument("--length-m", type=float, default=0.33, help="marker side (black square)")
+    g.add_argument("--spacing-m", type=float, default=1.0, help="centre-to-centre distance along x")
+    g.add_argument("--spacing-y-m", type=float, default=None, help="along y (default: --spacing-m)")
+    g.add_argument("--first-id", type=int, default=0)
+    g.add_argument("--origin-m", default="0,0", help="X,Y of the bottom-left marker's centre")
+    g.add_argument("--first", choices=["top-left", "bottom-left"], default="top-left",
+                   help="where the first id goes (genmap's default: top-left)")
+    g.add_argument("--dictionary", default="DICT_4X4_250")
+    g.add_argument("--out", required=True, type=Path, help=".yaml, or .txt for the Clover's format")
+    c = ms.add_parser("convert", help="between the Clover's .txt and our .yaml")
+    c.add_argument("src")
+    c.add_argument("out", type=Path)
+    c.add_argument("--dictionary", default=None, help="for a .txt source (default DICT_4X4_250)")
+    k = ms.add_parser("check", help="validate a map and describe it")
+    k.add_argument("src")
+    r = ms.add_parser("render", help="a printable image/PDF at true scale, and a labelled top view")
+    r.add_argument("src")
+    r.add_argument("--out", type=Path, required=True, help="printable .png or .pdf")
+    r.add_argument("--dpi", type=float, default=150.0)
+    r.add_argument("--top-view", type=Path, default=None, help="also write a labelled top view (.png)")
+    p.set_defaults(func=_cmd_map)
+
+
+def _positive(name: str, v: float):
+    if not (v > 0 and v < 1e4):
+        raise UserError(f"{name} must be a positive length in metres, got {v:g}")
+
+
+def _cmd_map(args) -> int:
+    from .vision import maps as M
+
+    if args.map_cmd == "generate":
+        _positive("--length-m", args.length_m)
+        _positive("--spacing-m", args.spacing_m)
+        if args.spacing_y_m is not None:
+            _positive("--spacing-y-m", args.spacing_y_m)
+        if not (1 <= args.rows <= 1000 and 1 <= args.cols <= 1000):
+            raise UserError("--rows and --cols take 1..1000")
+        if args.first_id < 0:
+            raise UserError("--first-id must be >= 0")
+        try:
+            ox, oy = (float(v) for v in args.origin_m.split(","))
+        except ValueError:
+            raise UserError(f"--origin-m takes X,Y in metres, got {args.origin_m!r}")
+        M._dictionary(args.dictionary, "--dictionary")
+        m = M.generate_grid(args.rows, args.cols, args.length_m, args.spacing_m, args.spacing_y_m, args.first_id,
+                            (ox, oy), args.first, args.dictionary)
+        M.save_map(m, args.out)
+        print(f"{args.out}: {len(m.markers)} markers, ids {m.markers[0].id}..{m.markers[-1].id}, {m.dictionary}")
+    elif args.map_cmd == "convert":
+        m = M.load_map(args.src, args.dictionary)
+        M.save_map(m, args.out)
+        print(f"{args.out}: {len(m.markers)} markers")
+    elif args.map_cmd == "check":
+        m = M.load_map(args.src)
+        lo, hi = m.bounds_m()
+        print(f"{args.src}: {len(m.markers)} markers, {m.dictionary}, ids {min(m.ids)}..{max(m.ids)}, "
+              f"x {lo[0]:.2f}..{hi[0]:.2f} m, y {lo[1]:.2f}..{hi[1]:.2f} m")
+    else:
+        from .vision.render_map import render_printable, render_top_view
+
+        if not 10 <= args.dpi <= 1200:
+            raise UserError(f"--dpi takes 10..1200, got {args.dpi:g}")
+        m = M.load_map(args.src)
+        w, h = render_printable(m, args.out, args.dpi)
+        print(f"{args.out}: {w}x{h} px at {args.dpi:g} dpi ({w / args.dpi * 0.0254:.2f} x {h / args.dpi * 0.0254:.2f} m)")
+        if args.top_view:
+            render_top_view(m, args.top_view)
+            print(f"{args.top_view}: top view")
+    return 0
+
+
+def _add_calibrate(sub):
+    p = sub.add_parser("calibrate", help="camera intrinsics from ChArUco board images -> camera_info YAML")
+    p.add_argument("images", help="folder of board images")
+    p.add_argument("--out", type=Path, required=True, help="camera_info YAML to write")
+    p.add_argument("--squares-x", type=int, default=7)
+    p.add_argument("--squares-y", type=int, default=5)
+    p.add_argument("--square-m", type=float, default=0.04)
+    p.add_argument("--marker-m", type=float, default=0.03)
+    p.add_argument("--dictionary", default="DICT_4X4_250")
+    p.add_argument("--model", choices=["plumb_bob", "rational_polynomial", "equidistant"], default="plumb_bob")
+    p.set_defaults(func=_cmd_calibrate)
+
+
+def _cmd_calibrate(args) -> int:
+    from .vision.calibrate import BoardSpec, calibrate, load_images
+    from .vision.camera import save_camera_info
+    from .vision.maps import _dictionary
+
+    _positive("--square-m", args.square_m)
+    _positive("--marker-m", args.marker_m)
+    if args.marker_m >= args.square_m:
+        raise UserError("--marker-m must be smaller than --square-m")
+    if not (3 <= args.squares_x <= 100 and 3 <= args.squares_y <= 100):
+        raise UserError("--squares-x and --squares-y take 3..100")
+    _dictionary(args.dictionary, "--dictionary")
+    spec = BoardSpec(args.squares_x, args.squares_y, args.square_m, args.marker_m, args.dictionary)
+    res = calibrate(load_images(args.images), spec, args.model)
+    save_camera_info(res.camera, args.out)
+    K = res.camera.K
+    print(f"{args.out}: {res.camera.width}x{res.camera.height}, fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} "
+          f"cx {K[0, 2]:.2f} cy {K[1, 2]:.2f}; reprojection RMS {res.rms_px:.3f} px "
+          f"over {res.images_used} of {res.images_total} images")
+    return 0
+
+
 def _add_sitl(sub):
     # Listed for --help; main() forwards `sitl ...` whole, since argparse cannot pass options through.
     sub.add_parser("sitl", help="run the simulated PX4 autopilot (same as python -m sitl)", add_help=False)
@@ -230,6 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sim(sub)
     _add_fly(sub)
     _add_plot(sub)
+    _add_map(sub)
+    _add_calibrate(sub)
     _add_sitl(sub)
     return parser
 

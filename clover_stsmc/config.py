@@ -82,10 +82,54 @@ class NodeConfig:
 
 
 @dataclass(frozen=True)
+class VisionConfig:
+    map: str | None = None  # .yaml or Clover .txt; shipped: map, cmit
+    camera: str | None = None  # /dev/video0, gst:..., file, folder, sitl:HOST:PORT
+    camera_info: str | None = None  # ROS camera_info YAML; default: the Clover 4.2 camera
+    rescale_camera_info: bool = False  # fit the calibration to the frames' size (same aspect)
+    width: int = 320
+    height: int = 240
+    fps: float = 40.0
+    # base_link (FLU) -> camera optical, as the Clover's launch files: x y z yaw pitch roll
+    extrinsics: tuple = (0.05, 0.0, -0.07, -math.pi / 2, 0.0, math.pi)
+    known_tilt: str = "auto"  # auto | always | never
+    max_reprojection_px: float = 2.0
+    max_speed_mps: float = 5.0
+    corner_refinement: str = "contour"
+    forward_to_px4: bool = True  # VISION_POSITION_ESTIMATE, for PX4's own modes after a handover
+
+
+@dataclass(frozen=True)
 class Config:
     control: ControlConfig = ControlConfig()
     node: NodeConfig = NodeConfig()
+    vision: VisionConfig = VisionConfig()
     source: str = "<defaults>"
+
+
+def parse_vision(f: Fields) -> VisionConfig:
+    d = VisionConfig()
+    ext = f.raw("extrinsics", list(d.extrinsics))
+    if not isinstance(ext, list) or len(ext) != 6 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in ext):
+        f.fail("extrinsics", "must be [x, y, z, yaw, pitch, roll] (m, rad) of base_link -> camera optical frame")
+    cfg = VisionConfig(
+        map=f.text("map", d.map),
+        camera=f.text("camera", d.camera),
+        camera_info=f.text("camera_info", d.camera_info),
+        rescale_camera_info=f.boolean("rescale_camera_info", d.rescale_camera_info),
+        width=f.number("width", d.width, 16, 8192, integer=True),
+        height=f.number("height", d.height, 16, 8192, integer=True),
+        fps=f.number("fps", d.fps, 0.5, 1000),
+        extrinsics=tuple(float(v) for v in ext),
+        known_tilt=f.choice("known_tilt", d.known_tilt, ("auto", "always", "never")),
+        max_reprojection_px=f.number("max_reprojection_px", d.max_reprojection_px, 0.1, 50),
+        max_speed_mps=f.number("max_speed_mps", d.max_speed_mps, 0.1, 50),
+        corner_refinement=f.choice("corner_refinement", d.corner_refinement, ("contour", "subpix", "none", "apriltag")),
+        forward_to_px4=f.boolean("forward_to_px4", d.forward_to_px4),
+    )
+    f.done()
+    return cfg
 
 
 def parse_node(f: Fields) -> NodeConfig:
@@ -160,8 +204,9 @@ def load_config(path: str | Path | None) -> Config:
     root = Fields(load_yaml(path, "configuration"), src, "")
     control = parse_control(root.sub("control"))
     node = parse_node(root.sub("node"))
+    vision = parse_vision(root.sub("vision"))
     root.done()
-    return Config(control=control, node=node, source=src)
+    return Config(control=control, node=node, vision=vision, source=src)
 
 
 def with_overrides(cfg: ControlConfig, **kw) -> ControlConfig:

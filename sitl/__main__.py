@@ -21,6 +21,10 @@ def build_parser(prog: str = "python -m sitl") -> argparse.ArgumentParser:
     p.add_argument("--speed", default="1", help="1 = real time, k = k times faster, max = lockstep as fast as possible")
     p.add_argument("--duration-s", type=float, default=None)
     p.add_argument("--paper-disturbance", action="store_true", help="add the paper's (0.6, 0.4, 0.2) sin t")
+    p.add_argument("--map", default=None, help="marker map for the synthetic downward camera (map, cmit or a file)")
+    p.add_argument("--camera-info", default=None, help="camera_info YAML of the synthetic camera (default Clover 4.2)")
+    p.add_argument("--camera-port", type=int, default=0, help="TCP port the camera's frames are served on")
+    p.add_argument("--spawn-ned", default=None, help="N,E where the vehicle stands at start (metres)")
     return p
 
 
@@ -40,6 +44,14 @@ def make_server(args):
                                              sinusoid_amplitude_mps2=DisturbanceConfig.paper().sinusoid_amplitude_mps2))
     af = load_airframe(args.airframe or sc.airframe)
     vb = VehicleBatch(af, 1, sc.rate_hz, disturbance=sc.disturbance, seed=sc.seed)
+    spawn = sc.spawn_ned_m
+    if args.spawn_ned:
+        try:
+            spawn = tuple(float(v) for v in args.spawn_ned.split(","))
+            assert len(spawn) == 2
+        except (ValueError, AssertionError):
+            raise UserError(f"--spawn-ned takes N,E in metres, got {args.spawn_ned!r}")
+    vb.state[:, 0:2] = spawn
     ap = Autopilot(vb, preflight_failure=sc.preflight_failure)
     i = args.instance
     try:
@@ -49,8 +61,14 @@ def make_server(args):
         raise UserError("--bind and --remote take HOST:PORT, e.g. 127.0.0.1:14580")
     truth = Endpoint("127.0.0.1", args.truth_port) if args.truth_port else None
     try:
-        return SitlServer(ap, bind, remote, truth, position_noise_m=sc.position_noise_m,
-                          attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed)
+        srv = SitlServer(ap, bind, remote, truth, position_noise_m=sc.position_noise_m,
+                         attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed)
+        map_path = args.map or sc.map
+        if map_path:
+            from .camera import make_camera_server
+            srv.camera = make_camera_server(map_path, args.camera_info or sc.camera_info, sc.camera,
+                                            args.camera_port, sc.seed)
+        return srv
     except OSError as exc:
         raise UserError(f"cannot bind {bind.host}:{bind.port} ({exc.strerror}); another SITL may hold it: "
                         f"use --instance or --bind")

@@ -12,6 +12,7 @@ import json
 import math
 import socket
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,54 @@ NAME_BY_ID = {v: k for k, v in MSG_IDS.items()}
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+
+
+@dataclass
+class VisionInput:
+    """What EKF2 would be fed through VISION_POSITION_ESTIMATE: checked, not fused (the
+    simulator's own LOCAL_POSITION_NED is the truth plus noise). Rate, latency against the
+    message's own timestamp (TIMESYNC'd to our boot time, as EKF2_EV_DELAY assumes) and
+    position error against the truth at that time, which catches a wrong frame."""
+
+    count: int = 0
+    first_t: float = math.nan
+    last_t: float = math.nan
+    latency_sum_s: float = 0.0
+    max_latency_s: float = 0.0
+    err_sum_m: float = 0.0
+    max_err_m: float = 0.0
+    checked: int = 0
+    rejected: int = 0
+
+    def receive(self, t_s: float, msg, truth_at):
+        vals = (msg.x, msg.y, msg.z, msg.roll, msg.pitch, msg.yaw)
+        if not all(math.isfinite(v) for v in vals):
+            self.rejected += 1
+            return
+        stamp = msg.usec * 1e-6
+        latency = t_s - stamp
+        if not -0.05 < latency < 1.0:  # EKF2 drops what it cannot place in its buffer
+            self.rejected += 1
+            return
+        self.count += 1
+        self.first_t = t_s if self.count == 1 else self.first_t
+        self.last_t = t_s
+        self.latency_sum_s += latency
+        self.max_latency_s = max(self.max_latency_s, latency)
+        truth = truth_at(stamp)
+        if truth is not None:
+            err = float(np.linalg.norm(np.array(vals[:3]) - truth))
+            self.checked += 1
+            self.err_sum_m += err
+            self.max_err_m = max(self.max_err_m, err)
+
+    def summary(self) -> dict:
+        span = self.last_t - self.first_t if self.count > 1 else math.nan
+        return {"count": self.count, "rate_hz": (self.count - 1) / span if span and span > 0 else 0.0,
+                "mean_latency_s": self.latency_sum_s / self.count if self.count else math.nan,
+                "max_latency_s": self.max_latency_s,
+                "mean_error_m": self.err_sum_m / self.checked if self.checked else math.nan,
+                "max_error_m": self.max_err_m, "rejected": self.rejected}
 
 
 @dataclass
@@ -80,6 +129,9 @@ class SitlServer:
         self.battery_used_mah = 0.0
         self.running = True
         self._after_ack: list = []
+        self.vision = VisionInput()
+        self._truth_hist: deque = deque(maxlen=1000)  # (t, pos_ned): what EKF2 would fuse against
+        self.camera = None  # a CameraServer, when the scenario has a camera
 
     # ------------------------------------------------------------------ I/O
     def send(self, msg):
@@ -180,6 +232,8 @@ class SitlServer:
                     return
                 self.ap.set_param(pid, value)
                 self.send_param(pid, list(self.ap.params).index(pid))
+        elif kind == "VISION_POSITION_ESTIMATE":
+            self.vision.receive(t, msg, self._truth_at)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.send(M.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
 
@@ -327,6 +381,9 @@ class SitlServer:
         self.ap.tick(self.t_s)
         self.v.step(1)
         self.t_s = self.v.t_s
+        self._truth_hist.append((self.t_s, self.v.pos_ned_m[0].copy()))
+        if self.camera is not None:
+            self.camera.step(self.t_s, self.v.pos_ned_m[0], quat_to_rotmat(self.v.quat[0]))
         if self.ap.armed:
             self.battery_used_mah += self._battery()[1] * self.v.dt_s / 3.6
         self.publish()
@@ -346,6 +403,17 @@ class SitlServer:
             if steps == 0:
                 time.sleep(min(self.v.dt_s / speed, max(0.0, (self.t_s - target) / speed)))
 
+    def _truth_at(self, t_s: float):
+        best = None
+        for t, p in reversed(self._truth_hist):
+            if best is None or abs(t - t_s) < abs(best[0] - t_s):
+                best = (t, p)
+            if t < t_s:
+                break
+        return None if best is None or abs(best[0] - t_s) > 0.05 else best[1]
+
     def close(self):
         self.running = False
+        if self.camera is not None:
+            self.camera.close()
         self.sock.close()

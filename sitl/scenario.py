@@ -7,6 +7,7 @@ from pathlib import Path
 
 from clover_stsmc.yamlio import Fields, load_yaml
 
+from .camera import CameraConfig
 from .disturbances import DisturbanceConfig
 
 
@@ -19,6 +20,10 @@ class Scenario:
     position_noise_m: float = 0.0
     attitude_noise_rad: float = 0.0
     preflight_failure: str | None = None
+    spawn_ned_m: tuple = (0.0, 0.0)  # where the vehicle stands at start (north, east)
+    map: str | None = None  # marker map the synthetic camera renders (None: no camera)
+    camera_info: str | None = None  # the camera's calibration (default: the Clover 4.2 camera)
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
 
 def load_scenario(path: str | Path | None) -> Scenario:
@@ -50,5 +55,32 @@ def load_scenario(path: str | Path | None) -> Scenario:
         preflight_failure=f.text("preflight_failure", None),
     )
     nf.done()
+    cf = f.sub("camera")
+    dc = CameraConfig()
+
+    def ids(key):
+        v = cf.raw(key, [])
+        if not isinstance(v, list) or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in v):
+            cf.fail(key, "must be a list of marker ids")
+        return tuple(v)
+    cam = CameraConfig(
+        rate_hz=cf.number("rate_hz", dc.rate_hz, 0.5, 500),
+        latency_s=cf.number("latency_s", dc.latency_s, 0, 2),
+        blur_sigma_px=cf.number("blur_sigma_px", dc.blur_sigma_px, 0, 20),
+        noise_std=cf.number("noise_std", dc.noise_std, 0, 100),
+        exposure=cf.number("exposure", dc.exposure, 0.05, 5),
+        occluded_ids=ids("occluded_ids"),
+        ghost_ids=ids("ghost_ids"),
+        width=cf.number("width", dc.width, 16, 4096, integer=True),
+        height=cf.number("height", dc.height, 16, 4096, integer=True),
+    )
+    map_path = cf.text("map", None)
+    cam_info = cf.text("camera_info", None)
+    cf.done()
+    spawn = f.raw("spawn_ned_m", [0.0, 0.0])
+    if not isinstance(spawn, list) or len(spawn) != 2 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e4 for v in spawn):
+        f.fail("spawn_ned_m", "must be [north, east] in metres")
     f.done()
-    return sc
+    from dataclasses import replace
+    return replace(sc, camera=cam, map=map_path, camera_info=cam_info, spawn_ned_m=tuple(map(float, spawn)))

@@ -53,5 +53,9 @@ def test_sitl_never_imports_the_node():
                 names = [node.module]
             for name in names:
                 if name.startswith("clover_stsmc"):
+                    # The camera renders from the map and calibration formats, never through the
+                    # estimator it is there to test.
+                    if name in ("clover_stsmc.vision.maps", "clover_stsmc.vision.camera"):
+                        continue
                     top = ".".join(name.split(".")[:2]) if name.count(".") else name
                     assert top in allowed or name.startswith("clover_stsmc.control."), f"{path.name}: {name}"

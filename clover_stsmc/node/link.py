@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections import deque
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")  # PX4 speaks MAVLink 2; pymavlink reads this at import
@@ -116,6 +117,12 @@ class Link:
         self._hb_period = 1.0 / heartbeat_hz
         self.bad_messages = 0
         self.listeners = []  # callables(msg, now) for pose sources that read MAVLink
+        # TIMESYNC: PX4's clock = ours + offset, so the vision estimates carry PX4's time base.
+        self.px4_offset_s: float | None = None
+        self._ts_next = -math.inf
+        self._ts_sent: dict = {}
+        self.attitude_history: deque = deque(maxlen=200)  # (t, roll, pitch) for known tilt
+        self.vision_sent = 0
 
     # ------------------------------------------------------------------ receive
     def poll(self, now: float):
@@ -123,6 +130,11 @@ class Link:
             self._hb_next = now + self._hb_period
             self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                          M.MAV_STATE_ACTIVE)
+        if now >= self._ts_next and self.target_system is not None:
+            self._ts_next = now + 1.0
+            ts1 = int(now * 1e9)
+            self._ts_sent[ts1] = now
+            self.conn.mav.timesync_send(0, ts1)
         for _ in range(2000):
             try:
                 msg = self.conn.recv_msg()
@@ -156,9 +168,22 @@ class Link:
             return  # only the autopilot we fly
         for listener in self.listeners:
             listener(msg, now)
+        if kind == "TIMESYNC":
+            sent = self._ts_sent.pop(msg.ts1, None)
+            if msg.tc1 != 0 and sent is not None and now - sent < 0.5:
+                off = msg.tc1 * 1e-9 - (sent + now) / 2
+                # smooth, but take the first one whole and jump on a reboot
+                if self.px4_offset_s is None or abs(off - self.px4_offset_s) > 0.5:
+                    self.px4_offset_s = off
+                else:
+                    self.px4_offset_s += 0.2 * (off - self.px4_offset_s)
+            if len(self._ts_sent) > 20:
+                self._ts_sent.clear()
+            return
         if kind == "ATTITUDE":
             vals = (msg.roll, msg.pitch, msg.yaw)
             if all(math.isfinite(v) for v in vals):
+                self.attitude_history.append((now, msg.roll, msg.pitch))
                 self.tel.attitude_t = now
                 self.tel.roll_rad, self.tel.pitch_rad, self.tel.yaw_rad = vals
                 if msg.time_boot_ms + 5000 < self.tel.boot_ms:  # time went backwards: it rebooted
@@ -245,6 +270,35 @@ class Link:
         self.conn.mav.set_attitude_target_send(int(now * 1000) & 0xFFFFFFFF, self.target_system,
                                                self.target_component, 7, [float(x) for x in q], 0.0, 0.0, 0.0,
                                                float(thrust))
+
+    def tilt_at(self, t_s: float, max_gap_s: float = 0.1):
+        """(roll, pitch) from PX4's ATTITUDE nearest t_s, or None when there is none that close."""
+        best = None
+        for t, r, p in reversed(self.attitude_history):
+            if best is None or abs(t - t_s) < abs(best[0] - t_s):
+                best = (t, r, p)
+            if t < t_s - max_gap_s:
+                break
+        if best is None or abs(best[0] - t_s) > max_gap_s:
+            return None
+        return best[1], best[2]
+
+    def send_vision_position(self, t_capture_s: float, pos_ned_m, rpy_rad, pos_std_m=None, yaw_std_rad=0.05):
+        """VISION_POSITION_ESTIMATE in PX4's local NED, stamped with the frame's capture time in
+        PX4's time base (TIMESYNC), as the Clover's vpe_publisher does through MAVROS."""
+        if self.target_system is None:
+            return
+        off = self.px4_offset_s if self.px4_offset_s is not None else 0.0
+        usec = max(0, int((t_capture_s + off) * 1e6))
+        cov = [float("nan")] * 21
+        if pos_std_m is not None and all(math.isfinite(v) for v in pos_std_m):
+            cov = [0.0] * 21
+            cov[0], cov[6], cov[11] = (float(v) ** 2 for v in pos_std_m)  # upper triangle: xx, yy, zz
+            cov[15] = cov[18] = 0.01
+            cov[20] = yaw_std_rad ** 2
+        self.conn.mav.vision_position_estimate_send(usec, *[float(v) for v in pos_ned_m],
+                                                    *[float(v) for v in rpy_rad], cov, 0)
+        self.vision_sent += 1
 
     def heartbeat_age(self, now: float) -> float:
         return now - self.tel.heartbeat_t

@@ -3,7 +3,7 @@
 * ``mavlink``: PX4's LOCAL_POSITION_NED (motion capture or EKF position);
 * ``sitl``: the simulated autopilot's ground truth (its JSON channel), with
   configurable noise, latency and rate, for dry runs;
-* ``aruco``: the downward camera over a marker map (the vision issue).
+* ``aruco``: the downward camera over a marker map (``ArucoPose``).
 
 Each measurement carries its capture time on the node's clock, so the observer
 can place it in the past.
@@ -105,3 +105,107 @@ class SitlTruthPose:
 
     def close(self):
         self.sock.close()
+
+
+class ArucoPose:
+    """The downward camera over the marker map: frames -> PoseEstimator -> NED positions at the
+    frames' capture times; each pose also goes to PX4 as VISION_POSITION_ESTIMATE."""
+
+    name = "aruco"
+
+    # On the ground a Clover's camera is too close to the floor to see a whole marker. Until the
+    # first accepted frame, PX4's own local position (optical flow + rangefinder on the Clover)
+    # stands in, for pre-flight and the first metres of the climb, never longer than this after arming.
+    PX4_FALLBACK_AFTER_ARMING_S = 10.0
+
+    def __init__(self, capture, estimator, link=None, forward_to_px4: bool = True, rescale: bool = False):
+        self.capture, self.est, self.link = capture, estimator, link
+        self.forward = forward_to_px4 and link is not None
+        self.rescale = rescale
+        self._checked = False
+        self.frames = 0
+        self.skipped = 0  # frames not processed because a newer one was waiting
+        self.last_pose = None
+        self.vision_seen = False
+        self._armed_t = None
+        self._px4: list[PoseMeasurement] = []
+        if link is not None:
+            link.listeners.append(self._on_message)
+
+    def _on_message(self, msg, now: float):
+        if not self.vision_seen and msg.get_type() == "LOCAL_POSITION_NED":
+            p = (msg.x, msg.y, msg.z)
+            if all(math.isfinite(v) and abs(v) < 1e4 for v in p):
+                self._px4.append(PoseMeasurement(now, p))
+
+    def _fallback(self, now: float) -> list[PoseMeasurement]:
+        out, self._px4 = self._px4, []
+        armed = self.link is not None and self.link.tel.armed
+        if armed and self._armed_t is None:
+            self._armed_t = now
+        if armed and now - self._armed_t > self.PX4_FALLBACK_AFTER_ARMING_S:
+            return []
+        return out
+
+    def _check_size(self, img):
+        h, w = img.shape[:2]
+        cam = self.est.cam
+        if (w, h) != (cam.width, cam.height):
+            if not self.rescale:
+                cam.check_size(w, h)  # raises the one-line error
+            self.est.set_camera(cam.rescaled(w, h))
+        self._checked = True
+
+    def poll(self, now: float) -> list[PoseMeasurement]:
+        vision = self._vision(now)
+        if vision:
+            if not self.vision_seen:
+                self._px4 = []
+            self.vision_seen = True
+            return vision
+        return [] if self.vision_seen else self._fallback(now)
+
+    def _vision(self, now: float) -> list[PoseMeasurement]:
+        frames = self.capture.poll(now)
+        if not frames:
+            return []
+        self.skipped += len(frames) - 1
+        f = frames[-1]  # the newest: an old frame is worth less than the time it costs
+        self.frames += 1
+        if not self._checked:
+            self._check_size(f.image)
+        tilt = self.link.tilt_at(f.t_s) if self.link is not None else None
+        pose = self.est.estimate(f.image, f.t_s, tilt)
+        if pose is None:
+            return []
+        self.last_pose = pose
+        if self.forward:
+            self.link.send_vision_position(f.t_s, pose.pos_ned_m, pose.rpy_ned_rad, pose.pos_std_m)
+        return [PoseMeasurement(f.t_s, tuple(pose.pos_ned_m.tolist()), pose.yaw_ned_rad)]
+
+    def close(self):
+        self.capture.close()
+
+
+def build_aruco_pose(vision_cfg, link, clock, camera_spec: str | None = None) -> ArucoPose:
+    """From the configuration: map, calibration, extrinsics, detector, capture backend."""
+    from ..errors import UserError
+    from ..vision.camera import Extrinsics, clover_camera, load_camera_info
+    from ..vision.capture import open_capture
+    from ..vision.estimator import DetectorConfig, EstimatorConfig, PoseEstimator
+    from ..vision.maps import load_map
+
+    vc = vision_cfg
+    if vc.map is None:
+        raise UserError("--pose aruco needs a marker map: --map aruco.yaml (or a Clover map.txt, or 'cmit')")
+    spec = camera_spec or vc.camera
+    if spec is None:
+        raise UserError("--pose aruco needs a camera: --camera /dev/video0 (or gst:..., a folder, a video file)")
+    marker_map = load_map(vc.map)
+    cam = load_camera_info(vc.camera_info) if vc.camera_info else clover_camera(vc.width, vc.height)
+    est = PoseEstimator(marker_map, cam, Extrinsics.from_clover(*vc.extrinsics),
+                        DetectorConfig(corner_refinement=vc.corner_refinement),
+                        EstimatorConfig(known_tilt=vc.known_tilt, max_reprojection_px=vc.max_reprojection_px,
+                                        max_speed_mps=vc.max_speed_mps))
+    capture = open_capture(spec, clock, vc.fps, cam.width, cam.height)
+    return ArucoPose(capture, est, link, vc.forward_to_px4, vc.rescale_camera_info)

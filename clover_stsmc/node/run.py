@@ -22,6 +22,29 @@ from .pose import MavlinkPose, SitlTruthPose
 from .status import Status
 
 
+def free_tcp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def with_sitl_vision(cfg: Config) -> Config:
+    """A dry run with the camera flies the shipped 10x10 map unless told otherwise."""
+    return cfg if cfg.vision.map else replace(cfg, vision=replace(cfg.vision, map="cmit"))
+
+
+def map_centre_ned(map_path: str) -> tuple:
+    """Where the simulated vehicle stands: under the middle of the map, so the camera sees it."""
+    from ..vision.maps import load_map
+    from .mission import map_to_ned
+
+    lo, hi = load_map(map_path).bounds_m()
+    c = map_to_ned([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0])
+    return float(c[0]), float(c[1])
+
+
 def default_log_path(cfg: Config) -> Path:
     return Path(cfg.node.log_dir) / time.strftime("flight-%Y%m%d-%H%M%S.csv")
 
@@ -34,10 +57,14 @@ def free_udp_port() -> int:
     return port
 
 
-def make_pose(cfg: Config, link: Link, truth_port: int | None):
+def make_pose(cfg: Config, link: Link, truth_port: int | None, clock=None, camera_spec: str | None = None):
     kind = cfg.node.pose
     if kind == "mavlink":
         return MavlinkPose(link)
+    if kind == "aruco":
+        from .pose import build_aruco_pose
+
+        return build_aruco_pose(cfg.vision, link, clock, camera_spec)
     if kind == "sitl":
         if truth_port is None:
             raise UserError("--pose sitl reads the simulator's ground truth: use it with --sitl")
@@ -47,13 +74,14 @@ def make_pose(cfg: Config, link: Link, truth_port: int | None):
 
 
 def fly(cfg: Config, mission: Mission, clock, log_path: Path, controller: str | None = None,
-        quiet: bool = False, truth_port: int | None = None, status_stream=None) -> FlightResult:
+        quiet: bool = False, truth_port: int | None = None, status_stream=None,
+        camera_spec: str | None = None) -> FlightResult:
     nc = cfg.node
     link = Link(nc.connection, nc.system_id, nc.component_id, nc.target_system or None)
     pose = None
     log = None
     try:
-        pose = make_pose(cfg, link, truth_port)
+        pose = make_pose(cfg, link, truth_port, clock, camera_spec)
         log = FlightLog(log_path)
         status = Status(quiet, status_stream)
         node = Node(cfg, link, pose, mission, clock, log, controller, status)
@@ -78,6 +106,15 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         cmd += ["--scenario", scenario]
     if paper_disturbance:
         cmd += ["--paper-disturbance"]
+    camera_spec = None
+    if cfg.node.pose == "aruco":
+        cfg = with_sitl_vision(cfg)
+        cam_port = free_tcp_port()
+        cmd += ["--map", cfg.vision.map, "--camera-port", str(cam_port),
+                "--spawn-ned", ",".join(f"{v:g}" for v in map_centre_ned(cfg.vision.map))]
+        if cfg.vision.camera_info:
+            cmd += ["--camera-info", cfg.vision.camera_info]
+        camera_spec = f"sitl:127.0.0.1:{cam_port}"
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{node_port}",
@@ -85,7 +122,8 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         time.sleep(0.2)
         if proc.poll() is not None:
             raise UserError(f"the simulator did not start: {proc.stderr.read().strip()}")
-        return fly(cfg, mission, MonotonicClock(speed), log_path, controller, quiet, truth_port)
+        return fly(cfg, mission, MonotonicClock(speed), log_path, controller, quiet, truth_port,
+                   camera_spec=camera_spec)
     finally:
         proc.terminate()
         try:
@@ -109,9 +147,22 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     sc = scenario or Scenario()
     node_port, truth_port = free_udp_port(), free_udp_port()
     vb = VehicleBatch(load_airframe(sc.airframe), 1, sc.rate_hz, disturbance=sc.disturbance, seed=sc.seed)
+    camera_spec = None
+    map_path = None
+    if cfg.node.pose == "aruco":
+        cfg = with_sitl_vision(cfg)
+        map_path = sc.map or cfg.vision.map
+        vb.state[:, 0:2] = map_centre_ned(map_path) if sc.spawn_ned_m == (0.0, 0.0) else sc.spawn_ned_m
+    else:
+        vb.state[:, 0:2] = sc.spawn_ned_m
     ap = Autopilot(vb, preflight_failure=sc.preflight_failure)
     srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", node_port), Endpoint("127.0.0.1", truth_port),
                      position_noise_m=sc.position_noise_m, attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed)
+    if map_path is not None:
+        from sitl.camera import make_camera_server
+
+        srv.camera = make_camera_server(map_path, sc.camera_info or cfg.vision.camera_info, sc.camera, 0, sc.seed)
+        camera_spec = f"sitl:127.0.0.1:{srv.camera.port}"
     if server_hook is not None:
         server_hook(srv)
 
@@ -123,7 +174,8 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
 
     cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{node_port}"))
     try:
-        result = fly(cfg, mission, VirtualClock(0.0, advance), log_path, controller, quiet, truth_port)
+        result = fly(cfg, mission, VirtualClock(0.0, advance), log_path, controller, quiet, truth_port,
+                     camera_spec=camera_spec)
         result.server = srv
         return result
     finally:

@@ -1,0 +1,216 @@
+"""Frame sources, each frame stamped with its capture time on the node's clock.
+
+    /dev/video0 or 0        a V4L2 device through OpenCV (the Pi camera via libcamera's V4L2 layer)
+    gst:PIPELINE            a GStreamer pipeline ending in appsink (OpenCV built with GStreamer)
+    FILE.mp4 / .avi / ...   a video file, replayed at its frame rate
+    FOLDER/                 a folder of images (png, jpg), replayed at --camera-fps
+    sitl:HOST:PORT          the simulated autopilot's synthetic camera
+
+Live devices are read in a thread (a blocking read must not stall the control loop); the newest
+frame wins and older unread ones are counted as dropped, as on the Clover when detection cannot
+keep up.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UserError
+
+FRAME_MAGIC = b"CLVF"
+FRAME_HEADER = "!4sIHHdd"
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".tif", ".tiff")
+
+
+@dataclass(frozen=True)
+class Frame:
+    image: np.ndarray  # 8-bit grey (H, W)
+    t_s: float  # capture time, node clock
+    seq: int = 0
+
+
+class SitlCamera:
+    """Frames from sitl's CameraServer; capture time = arrival - the age the sender stamped."""
+
+    name = "sitl"
+
+    def __init__(self, host: str, port: int, connect_timeout_s: float = 5.0):
+        self.addr = (host, port)
+        self.sock = None
+        self.buf = bytearray()
+        self.received = 0
+        self.lost = 0
+        self._last_seq = 0
+        self._connect_deadline = time.monotonic() + connect_timeout_s
+
+    def _connect(self):
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+        try:
+            s.connect(self.addr)
+        except OSError:
+            s.close()
+            return
+        s.setblocking(False)
+        self.sock = s
+
+    def poll(self, now: float) -> list[Frame]:
+        if self.sock is None:
+            self._connect()
+            if self.sock is None:
+                return []
+        while True:
+            try:
+                chunk = self.sock.recv(1 << 20)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                chunk = b""
+            if not chunk:
+                self.sock.close()
+                self.sock = None
+                break
+            self.buf += chunk
+        out = []
+        hsize = struct.calcsize(FRAME_HEADER)
+        while len(self.buf) >= hsize:
+            magic, seq, w, h, _t_cap, age = struct.unpack_from(FRAME_HEADER, self.buf)
+            if magic != FRAME_MAGIC:  # lost sync: drop what we have
+                self.buf.clear()
+                break
+            if len(self.buf) < hsize + w * h:
+                break
+            img = np.frombuffer(bytes(self.buf[hsize:hsize + w * h]), dtype=np.uint8).reshape(h, w)
+            del self.buf[:hsize + w * h]
+            if self._last_seq and seq > self._last_seq + 1:
+                self.lost += seq - self._last_seq - 1
+            self._last_seq = seq
+            self.received += 1
+            out.append(Frame(img, now - age, seq))
+        return out
+
+    def close(self):
+        if self.sock is not None:
+            self.sock.close()
+
+
+class FolderCapture:
+    """A folder of images, one every 1/fps seconds of the node's clock, in name order."""
+
+    name = "folder"
+
+    def __init__(self, folder: Path, fps: float = 40.0, loop: bool = False):
+        import cv2
+
+        self.files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_EXTS)
+        if not self.files:
+            raise UserError(f"camera {folder}: no images ({', '.join(IMAGE_EXTS)}) in this folder")
+        self.period_s, self.loop = 1.0 / fps, loop
+        self.k = 0
+        self.next_t = None
+        self._cv2 = cv2
+
+    def poll(self, now: float) -> list[Frame]:
+        if self.next_t is None:
+            self.next_t = now
+        out = []
+        while now >= self.next_t and (self.k < len(self.files) or self.loop):
+            path = self.files[self.k % len(self.files)]
+            img = self._cv2.imread(str(path), self._cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                raise UserError(f"camera {path}: cannot be read as an image")
+            out.append(Frame(img, self.next_t, self.k))
+            self.k += 1
+            self.next_t += self.period_s
+        return out[-1:] if out else out
+
+    def close(self):
+        pass
+
+
+class OpenCVCapture:
+    """cv2.VideoCapture in a thread: V4L2 device, GStreamer pipeline or video file."""
+
+    def __init__(self, source, api: int, clock, capture_delay_s: float = 0.02, name: str = "v4l2",
+                 width: int | None = None, height: int | None = None, realtime_file: bool = False):
+        import cv2
+
+        self.name, self.clock, self.delay_s = name, clock, capture_delay_s
+        self.cap = cv2.VideoCapture(source, api)
+        if not self.cap.isOpened():
+            raise UserError(f"camera {source!r}: cannot be opened ({name}); check the device, "
+                            f"`v4l2-ctl --list-devices`, and that nothing else holds it")
+        if width and height:
+            self.cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
+            self.cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
+        fps = self.cap.get(cv2.CAP_PROP_FPS)
+        self.file_period_s = 1.0 / fps if realtime_file and fps and fps > 0 else 0.0
+        self._lock = threading.Lock()
+        self._latest: Frame | None = None
+        self.dropped = 0
+        self.ended = False
+        self._stop = False
+        self._cv2 = cv2
+        self.thread = threading.Thread(target=self._run, name=f"capture-{name}", daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        seq = 0
+        while not self._stop:
+            ok, img = self.cap.read()
+            t = self.clock.now() - self.delay_s
+            if not ok:
+                self.ended = True
+                return
+            if img.ndim == 3:
+                img = self._cv2.cvtColor(img, self._cv2.COLOR_BGR2GRAY)
+            seq += 1
+            with self._lock:
+                if self._latest is not None:
+                    self.dropped += 1
+                self._latest = Frame(img, t, seq)
+            if self.file_period_s:
+                self.clock.sleep_until(self.clock.now() + self.file_period_s)
+
+    def poll(self, now: float) -> list[Frame]:
+        with self._lock:
+            f, self._latest = self._latest, None
+        return [f] if f is not None else []
+
+    def close(self):
+        self._stop = True
+        self.thread.join(timeout=1.0)
+        self.cap.release()
+
+
+def open_capture(spec: str, clock, fps: float = 40.0, width: int | None = None, height: int | None = None):
+    import cv2
+
+    if spec.startswith("sitl:"):
+        host, _, port = spec[5:].rpartition(":")
+        try:
+            return SitlCamera(host or "127.0.0.1", int(port))
+        except ValueError:
+            raise UserError(f"camera {spec!r}: use sitl:HOST:PORT")
+    if spec.startswith("gst:"):
+        return OpenCVCapture(spec[4:], cv2.CAP_GSTREAMER, clock, name="gstreamer")
+    if spec.isdigit():
+        return OpenCVCapture(int(spec), cv2.CAP_V4L2, clock, width=width, height=height)
+    p = Path(spec)
+    if spec.startswith("/dev/video"):
+        if not p.exists():
+            raise UserError(f"camera {spec}: no such device; list them with `v4l2-ctl --list-devices`")
+        return OpenCVCapture(spec, cv2.CAP_V4L2, clock, width=width, height=height)
+    if p.is_dir():
+        return FolderCapture(p, fps)
+    if p.is_file():
+        return OpenCVCapture(spec, cv2.CAP_ANY, clock, capture_delay_s=0.0, name="file", realtime_file=True)
+    raise UserError(f"camera {spec!r}: not a device, folder, video file, gst: pipeline or sitl:HOST:PORT")

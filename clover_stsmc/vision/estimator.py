@@ -1,0 +1,336 @@
+"""Frames in, the vehicle's pose in the map frame (and NED) out.
+
+One PnP over the corners of every detected map marker (the Clover's board pose), then what the
+Clover does not do: outlier rejection (unknown ids, a marker whose corners disagree with the
+rest, a high reprojection error, a jump no vehicle can make), a quality figure with every pose,
+and known tilt (roll and pitch from PX4's attitude at the frame's time; position and yaw solved),
+the default when few markers are seen.
+
+Points are undistorted to ideal normalized coordinates once, so every model (plumb_bob,
+rational, fisheye) goes through the same pinhole solver, and each solver iteration skips the
+distortion polynomial.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .camera import CameraInfo, Extrinsics, default_extrinsics
+from .maps import MarkerMap, get_dictionary
+
+ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # its own inverse
+REFINEMENTS = {"none": 0, "subpix": 1, "contour": 2, "apriltag": 3}
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    corner_refinement: str = "contour"  # the Clover's choice
+    min_marker_perimeter_rate_320: float = 0.075  # the Clover's 320x240 value; scaled with the width
+    adaptive_thresh_win_size_min: int = 3
+    adaptive_thresh_win_size_max: int = 23
+    adaptive_thresh_win_size_step: int = 10
+    adaptive_thresh_constant: float = 7.0
+    polygonal_approx_accuracy_rate: float = 0.03
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    known_tilt: str = "auto"  # auto: when fewer than known_tilt_below markers are seen; always; never
+    known_tilt_below: int = 2
+    max_reprojection_px: float = 2.0
+    max_speed_mps: float = 5.0  # a pose further from the last than this allows is a jump
+    jump_margin_m: float = 0.15
+    reacquire_after_s: float = 1.0  # after this long without a pose, any consistent pose is accepted
+    seed_max_age_s: float = 0.3
+
+
+@dataclass(frozen=True)
+class VisionPose:
+    t_s: float  # the frame's capture time
+    pos_map_m: np.ndarray  # body origin in the map frame
+    R_map_body: np.ndarray  # FRD body -> map
+    pos_ned_m: np.ndarray
+    R_ned_body: np.ndarray
+    n_markers: int
+    ids: tuple
+    reprojection_px: float  # RMS over the corners used
+    pos_std_m: np.ndarray  # 1-sigma from the solver's Jacobian and the residual
+    known_tilt: bool
+
+    @property
+    def yaw_ned_rad(self) -> float:
+        return math.atan2(self.R_ned_body[1, 0], self.R_ned_body[0, 0])
+
+    @property
+    def rpy_ned_rad(self) -> tuple:
+        R = self.R_ned_body
+        return (math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0]))), self.yaw_ned_rad)
+
+
+@dataclass
+class Stats:
+    frames: int = 0
+    poses: int = 0
+    no_markers: int = 0
+    rejected_reprojection: int = 0
+    rejected_jump: int = 0
+    dropped_markers: int = 0  # map markers discarded as outliers
+    unknown_ids: int = 0
+    reasons: dict = field(default_factory=dict)
+
+
+def rot_ned(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    from .maps import rot_zyx
+
+    return rot_zyx(yaw, pitch, roll)
+
+
+def make_detector(cam_width: int, dictionary: str, cfg: DetectorConfig = DetectorConfig()):
+    import cv2
+
+    p = cv2.aruco.DetectorParameters()
+    p.cornerRefinementMethod = REFINEMENTS[cfg.corner_refinement]
+    # The Clover tunes 0.075 at 320 px and 0.0375 at 640: the same marker size in pixels.
+    p.minMarkerPerimeterRate = cfg.min_marker_perimeter_rate_320 * 320.0 / cam_width
+    p.adaptiveThreshWinSizeMin = cfg.adaptive_thresh_win_size_min
+    p.adaptiveThreshWinSizeMax = cfg.adaptive_thresh_win_size_max
+    p.adaptiveThreshWinSizeStep = cfg.adaptive_thresh_win_size_step
+    p.adaptiveThreshConstant = cfg.adaptive_thresh_constant
+    p.polygonalApproxAccuracyRate = cfg.polygonal_approx_accuracy_rate
+    return cv2.aruco.ArucoDetector(get_dictionary(dictionary), p)
+
+
+def _rodrigues(rvec) -> np.ndarray:
+    import cv2
+
+    return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
+
+
+class PoseEstimator:
+    def __init__(self, marker_map: MarkerMap, camera: CameraInfo, extrinsics: Extrinsics | None = None,
+                 detector: DetectorConfig = DetectorConfig(), cfg: EstimatorConfig = EstimatorConfig()):
+        self.map, self.cam, self.cfg = marker_map, camera, cfg
+        self.ext = extrinsics or default_extrinsics()
+        self.detector_cfg = detector
+        self.detector = make_detector(camera.width, marker_map.dictionary, detector)
+        self.stats = Stats()
+        self.last: VisionPose | None = None
+        self._last_cam = None  # (rvec, tvec) of the last accepted solution, the next seed
+
+    # ------------------------------------------------------------------ public
+    def set_camera(self, camera: CameraInfo):
+        self.cam = camera
+        self.detector = make_detector(camera.width, self.map.dictionary, self.detector_cfg)
+
+    def detect(self, gray: np.ndarray):
+        corners, ids, _ = self.detector.detectMarkers(gray)
+        if ids is None:
+            return np.zeros((0, 4, 2)), np.zeros(0, dtype=int)
+        return np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2), ids.reshape(-1).astype(int)
+
+    def estimate(self, image: np.ndarray, t_s: float, tilt_rad: tuple | None = None) -> VisionPose | None:
+        """Pose of the vehicle at the frame's capture time, or None (see ``stats.reasons``).
+
+        ``tilt_rad``: (roll, pitch) of the body in NED at t_s (from PX4), for known tilt.
+        """
+        gray = image if image.ndim == 2 else __import__("cv2").cvtColor(image, 6)  # COLOR_BGR2GRAY
+        self.cam.check_size(gray.shape[1], gray.shape[0])
+        self.stats.frames += 1
+        corners_px, ids = self.detect(gray)
+        return self.solve(corners_px, ids, t_s, tilt_rad)
+
+    def solve(self, corners_px: np.ndarray, ids: np.ndarray, t_s: float, tilt_rad=None) -> VisionPose | None:
+        idx = np.array([self.map.index(i) if self.map.index(i) is not None else -1 for i in ids], dtype=int)
+        self.stats.unknown_ids += int(np.sum(idx < 0))
+        keep = idx >= 0
+        if not keep.any():
+            return self._reject("no_markers", "no map markers in view")
+        obj = self.map.corners()[idx[keep]]  # (M, 4, 3)
+        img = self.cam.undistort_to_normalized(corners_px[keep].reshape(-1, 2)).reshape(-1, 4, 2)
+        used_ids = ids[keep]
+        fresh = self.last is not None and 0 <= t_s - self.last.t_s <= self.cfg.seed_max_age_s
+        sol = self._solve_camera(obj, img, fresh, tilt_rad)
+        # One marker whose corners disagree with the rest (a reprint in the wrong place, a
+        # misdetection) is dropped, and the rest re-solved, while at least two remain.
+        while sol is not None and len(obj) > 2:
+            per = self._per_marker_error_px(obj, img, *sol[:2])
+            worst = int(np.argmax(per))
+            if per[worst] <= self.cfg.max_reprojection_px:
+                break
+            obj, img, used_ids = np.delete(obj, worst, 0), np.delete(img, worst, 0), np.delete(used_ids, worst)
+            self.stats.dropped_markers += 1
+            sol = self._solve_camera(obj, img, fresh, tilt_rad)
+        if sol is None:
+            return self._reject("rejected_reprojection", "no consistent solution")
+        rvec, tvec, known = sol
+        err_px = self._rms_px(obj, img, rvec, tvec)
+        if not err_px <= self.cfg.max_reprojection_px:
+            return self._reject("rejected_reprojection", f"reprojection {err_px:.2f} px")
+        pose = self._vehicle_pose(rvec, tvec, t_s, len(obj), tuple(int(i) for i in used_ids), err_px, known, obj, img)
+        if self.last is not None:
+            dt = t_s - self.last.t_s
+            if 0 <= dt < self.cfg.reacquire_after_s:
+                jump = float(np.linalg.norm(pose.pos_map_m - self.last.pos_map_m))
+                if jump > self.cfg.max_speed_mps * dt + self.cfg.jump_margin_m:
+                    return self._reject("rejected_jump", f"jump of {jump:.2f} m in {dt:.3f} s")
+        self.last = pose
+        self._last_cam = (rvec, tvec)
+        self.stats.poses += 1
+        return pose
+
+    # ------------------------------------------------------------------ internals
+    def _reject(self, counter: str, reason: str):
+        setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+        key = reason.split(" ")[0]
+        self.stats.reasons[key] = self.stats.reasons.get(key, 0) + 1
+        return None
+
+    def _solve_camera(self, obj, img, fresh: bool, tilt_rad):
+        import cv2
+
+        o = np.ascontiguousarray(obj.reshape(-1, 3))
+        i = np.ascontiguousarray(img.reshape(-1, 1, 2))
+        K, D = np.eye(3), np.zeros(0)
+        use_tilt = tilt_rad is not None and (
+            self.cfg.known_tilt == "always"
+            or (self.cfg.known_tilt == "auto" and len(obj) < self.cfg.known_tilt_below))
+        try:
+            if fresh and self._last_cam is not None:
+                rvec, tvec = (v.copy() for v in self._last_cam)
+                ok, rvec, tvec = cv2.solvePnP(o, i, K, D, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
+            elif len(obj) == 1:
+                # A single square is ambiguous in tilt: IPPE gives both solutions.
+                loc = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) * 0.5
+                marker = self.map.markers[0]
+                n, rs, ts, errs = cv2.solvePnPGeneric(self._square_local(obj[0], loc), i, K, D,
+                                                      flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                cands = [self._local_to_map(obj[0], r, t) for r, t in zip(rs, ts)]
+                if use_tilt:
+                    rvec, tvec = min(cands, key=lambda c: self._tilt_gap(c[0], tilt_rad))
+                else:
+                    rvec, tvec = cands[int(np.argmin(np.asarray(errs).reshape(-1)))]
+                ok = True
+            else:
+                ok, rvec, tvec = cv2.solvePnP(o, i, K, D, flags=cv2.SOLVEPNP_SQPNP)
+                if ok:
+                    rvec, tvec = cv2.solvePnPRefineLM(o, i, K, D, rvec, tvec)
+        except cv2.error:
+            return None
+        if not ok or not np.all(np.isfinite(rvec)) or not np.all(np.isfinite(tvec)):
+            return None
+        if use_tilt:
+            rvec, tvec = self._known_tilt(o, i.reshape(-1, 2), rvec, tvec, tilt_rad)
+        # Points behind the camera: the mirror solution.
+        if np.any((o @ _rodrigues(rvec).T + tvec.reshape(3))[:, 2] <= 0):
+            return None
+        return rvec.reshape(3, 1), tvec.reshape(3, 1), use_tilt
+
+    @staticmethod
+    def _square_local(corners_map, loc):
+        side = float(np.linalg.norm(corners_map[1] - corners_map[0]))
+        return np.ascontiguousarray(loc * side)
+
+    @staticmethod
+    def _local_to_map(corners_map, r, t):
+        """Compose the marker-local solution with the marker's pose in the map."""
+        c = corners_map
+        ex = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])
+        ey = (c[0] - c[3]) / np.linalg.norm(c[0] - c[3])
+        R_map_marker = np.column_stack([ex, ey, np.cross(ex, ey)])
+        centre = c.mean(axis=0)
+        R_cam_marker = _rodrigues(r)
+        R_cam_map = R_cam_marker @ R_map_marker.T
+        t_cam = np.asarray(t).reshape(3) - R_cam_map @ centre
+        import cv2
+
+        return cv2.Rodrigues(R_cam_map)[0], t_cam.reshape(3, 1)
+
+    def _body_from_camera(self, rvec, tvec):
+        R_cm = _rodrigues(rvec)
+        R_mc = R_cm.T
+        C = -R_mc @ np.asarray(tvec).reshape(3)
+        R_mb = R_mc @ self.ext.R_body_cam.T
+        return R_mb, C - R_mb @ self.ext.t_body_m
+
+    def _tilt_gap(self, rvec, tilt_rad) -> float:
+        R_mb, _ = self._body_from_camera(rvec, np.zeros(3))
+        z_ned = (ENU_NED @ R_mb)[2]  # last row: the body axes' down components
+        want = rot_ned(tilt_rad[0], tilt_rad[1], 0.0)[2]
+        return float(np.linalg.norm(z_ned - want))
+
+    def _camera_from_body(self, yaw: float, p_map, tilt_rad):
+        import cv2
+
+        R_mb = ENU_NED @ rot_ned(tilt_rad[0], tilt_rad[1], yaw)
+        R_mc = R_mb @ self.ext.R_body_cam
+        C = np.asarray(p_map) + R_mb @ self.ext.t_body_m
+        R_cm = R_mc.T
+        return cv2.Rodrigues(R_cm)[0], (-R_cm @ C).reshape(3, 1)
+
+    def _known_tilt(self, o, i, rvec, tvec, tilt_rad):
+        """Gauss-Newton over (yaw, x, y, z) with roll and pitch held at PX4's."""
+        R_mb, p = self._body_from_camera(rvec, tvec)
+        R_ned = ENU_NED @ R_mb
+        x = np.array([math.atan2(R_ned[1, 0], R_ned[0, 0]), *p])
+
+        def resid(v):
+            R_mb_ = ENU_NED @ rot_ned(tilt_rad[0], tilt_rad[1], v[0])
+            R_cm = (R_mb_ @ self.ext.R_body_cam).T
+            C = v[1:] + R_mb_ @ self.ext.t_body_m
+            pc = (o - C) @ R_cm.T
+            return (pc[:, :2] / pc[:, 2:3] - i).reshape(-1)
+
+        for _ in range(8):
+            r0 = resid(x)
+            J = np.empty((r0.size, 4))
+            for k in range(4):
+                dx = np.zeros(4)
+                dx[k] = 1e-6
+                J[:, k] = (resid(x + dx) - r0) / 1e-6
+            step = np.linalg.lstsq(J, -r0, rcond=None)[0]
+            x = x + step
+            if np.max(np.abs(step)) < 1e-9:
+                break
+        return self._camera_from_body(x[0], x[1:], tilt_rad)
+
+    def _reproject(self, obj, rvec, tvec):
+        pc = obj.reshape(-1, 3) @ _rodrigues(rvec).T + np.asarray(tvec).reshape(3)
+        return pc[:, :2] / pc[:, 2:3]
+
+    def _rms_px(self, obj, img, rvec, tvec) -> float:
+        d = (self._reproject(obj, rvec, tvec) - img.reshape(-1, 2)) * self.cam.K[0, 0]
+        return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+    def _per_marker_error_px(self, obj, img, rvec, tvec) -> np.ndarray:
+        d = (self._reproject(obj, rvec, tvec) - img.reshape(-1, 2)) * self.cam.K[0, 0]
+        return np.sqrt(np.mean(np.sum(d * d, axis=1).reshape(-1, 4), axis=1))
+
+    def _vehicle_pose(self, rvec, tvec, t_s, n, ids, err_px, known, obj, img) -> VisionPose:
+        R_mb, p_map = self._body_from_camera(rvec, tvec)
+        std = self._position_std(obj, img, rvec, tvec, err_px)
+        return VisionPose(t_s, p_map, R_mb, ENU_NED @ p_map, ENU_NED @ R_mb, n, ids, err_px, std, known)
+
+    def _position_std(self, obj, img, rvec, tvec, err_px) -> np.ndarray:
+        """sigma^2 (J^T J)^-1 over the camera pose, carried to the camera centre; sigma from
+        the residual, floored at 0.1 px so a perfect fit does not claim infinite precision."""
+        import cv2
+
+        _, J = cv2.projectPoints(np.ascontiguousarray(obj.reshape(-1, 3)), rvec, tvec, np.eye(3), np.zeros(0))
+        J6 = J[:, :6]
+        sigma = max(err_px, 0.1) / self.cam.K[0, 0]
+        try:
+            cov = sigma ** 2 * np.linalg.inv(J6.T @ J6)
+        except np.linalg.LinAlgError:
+            return np.full(3, np.inf)
+        # C = -R(r)^T t: its Jacobian over (r, t), numerically for r.
+        base = -_rodrigues(rvec).T @ tvec.reshape(3)
+        JC = np.zeros((3, 6))
+        for k in range(3):
+            dr = rvec.reshape(3).copy()
+            dr[k] += 1e-7
+            JC[:, k] = (-_rodrigues(dr).T @ tvec.reshape(3) - base) / 1e-7
+        JC[:, 3:] = -_rodrigues(rvec).T
+        return np.sqrt(np.clip(np.diag(JC @ cov @ JC.T), 0, None))

@@ -1,0 +1,332 @@
+"""The synthetic downward camera: what the Clover's camera would see over the marker map.
+
+Each frame is rendered from the vehicle's true pose by casting one ray per sub-pixel (3x3 per
+pixel, then area-averaged, so edges are anti-aliased as a real sensor integrates them) through
+the camera's own distortion model onto each marker's plane: true to scale, true to the lens.
+Then blur, exposure and noise. Frames are queued with the capture time and delivered after the
+configured latency; the estimator only ever sees pixels and timestamps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from clover_stsmc._jit import njit
+from clover_stsmc.vision.camera import CameraInfo, Extrinsics, default_extrinsics
+from clover_stsmc.vision.maps import MarkerMap, get_dictionary
+
+ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FLOOR_LEVEL = 150.0
+SUPERSAMPLE = 3
+FLOOR_RES_M = 0.002  # floor texture: 2 mm per texel, finer than a sub-pixel at 1 m
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    rate_hz: float = 40.0  # the Clover 4.2's camera
+    latency_s: float = 0.02  # capture to delivery
+    blur_sigma_px: float = 0.0
+    noise_std: float = 0.0  # grey levels
+    exposure: float = 1.0  # gain on the scene
+    occluded_ids: tuple = ()
+    ghost_ids: tuple = ()  # ids not in the map, printed beside real markers
+    width: int = 320
+    height: int = 240
+
+
+@njit
+def _render_floor(rays, M, tex, ss, sign, floor_level, out):
+    """Each output pixel: the mean over its ss x ss sub-pixel rays of the floor texture, sampled
+    bilinearly where the ray meets the floor (M maps a ray to homogeneous texel coordinates)."""
+    H, W = out.shape
+    th, tw = tex.shape
+    inv = 1.0 / (ss * ss)
+    for r in range(H):
+        for c in range(W):
+            acc = 0.0
+            for i in range(ss):
+                for j in range(ss):
+                    x, y, z = rays[r * ss + i, c * ss + j, 0], rays[r * ss + i, c * ss + j, 1], rays[r * ss + i, c * ss + j, 2]
+                    hw = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z
+                    if hw * sign <= 0.0:
+                        acc += floor_level
+                        continue
+                    u = (M[0, 0] * x + M[0, 1] * y + M[0, 2] * z) / hw
+                    v = (M[1, 0] * x + M[1, 1] * y + M[1, 2] * z) / hw
+                    if u < 0.0 or v < 0.0 or u >= tw - 1 or v >= th - 1:
+                        acc += floor_level
+                        continue
+                    u0, v0 = int(u), int(v)
+                    fu, fv = u - u0, v - v0
+                    acc += ((1 - fv) * ((1 - fu) * tex[v0, u0] + fu * tex[v0, u0 + 1])
+                            + fv * ((1 - fu) * tex[v0 + 1, u0] + fu * tex[v0 + 1, u0 + 1]))
+            out[r, c] = acc * inv
+
+
+def marker_texture(dictionary, marker_id: int, cell_px: int = 8) -> np.ndarray:
+    """The printed marker with one cell of white around it (the quiet zone detectors need)."""
+    import cv2
+
+    bits = dictionary.markerSize + 2
+    img = cv2.aruco.generateImageMarker(dictionary, int(marker_id), bits * cell_px, borderBits=1)
+    return np.pad(img, cell_px, constant_values=255).astype(np.float32)
+
+
+class SyntheticCamera:
+    def __init__(self, marker_map: MarkerMap, camera: CameraInfo, extrinsics: Extrinsics | None = None,
+                 cfg: CameraConfig = CameraConfig(), seed: int = 0):
+        self.map, self.cam, self.cfg = marker_map, camera, cfg
+        self.ext = extrinsics or default_extrinsics()
+        self.rng = np.random.default_rng(seed)
+        d = get_dictionary(marker_map.dictionary)
+        self.cells = d.markerSize + 2
+        self.tex = {m.id: marker_texture(d, m.id) for m in marker_map.markers}
+        # Ghosts: foreign ids printed half a metre beside the first markers of the map.
+        self.ghosts = []
+        for k, gid in enumerate(cfg.ghost_ids):
+            base = marker_map.markers[k % len(marker_map.markers)]
+            self.ghosts.append((gid, base.length_m, np.asarray(base.xyz_m) + np.array([0.5, 0.0, 0.0]), np.eye(3),
+                                marker_texture(d, gid)))
+        ss = SUPERSAMPLE
+        u = (np.arange(camera.width * ss) + 0.5) / ss - 0.5
+        v = (np.arange(camera.height * ss) + 0.5) / ss - 0.5
+        uu, vv = np.meshgrid(u, v)
+        n = camera.undistort_to_normalized(np.stack([uu.ravel(), vv.ravel()], axis=1))
+        self.rays = np.concatenate([n, np.ones((n.shape[0], 1))], axis=1).astype(np.float32).reshape(camera.height * ss,
+                                                                                 camera.width * ss, 3)
+        self.n_lo, self.n_hi = n.min(axis=0), n.max(axis=0)
+        self.rays32 = self.rays.reshape(-1, 3).astype(np.float32)
+        self._floor = None  # (key, texture, z0, x_min, y_max)
+        self.next_t = 0.0
+        self.queue: list = []  # (deliver_t, capture_t, image)
+        self.frames = 0
+
+    # ------------------------------------------------------------------ geometry
+    def camera_pose(self, pos_ned_m, R_ned_body):
+        """Camera centre and rotation (optical -> map) from the vehicle's NED pose."""
+        R_mb = ENU_NED @ np.asarray(R_ned_body)
+        p_map = ENU_NED @ np.asarray(pos_ned_m, dtype=float)
+        return p_map + R_mb @ self.ext.t_body_m, R_mb @ self.ext.R_body_cam
+
+    def _planes(self):
+        for m in self.map.markers:
+            if m.id in self.cfg.occluded_ids:
+                continue
+            yield m.length_m, np.asarray(m.xyz_m), m.rotation(), self.tex[m.id]
+        for gid, length, c, R, tex in self.ghosts:
+            yield length, c, R, tex
+
+    def _on_floor(self, R, centre, z0) -> bool:
+        return abs(R[2, 2] - 1.0) < 1e-9 and abs(centre[2] - z0) < 1e-9
+
+    def _floor_texture(self):
+        """The floor's markers (flat, at the map's most common height) drawn once into one
+        texture, so a frame is one projective resampling of it instead of a loop over markers."""
+        import cv2
+
+        key = (tuple(self.cfg.occluded_ids), len(self.ghosts))
+        if self._floor is not None and self._floor[0] == key:
+            return self._floor
+        zs = [round(m.xyz_m[2], 9) for m in self.map.markers if abs(m.rotation()[2, 2] - 1) < 1e-9]
+        z0 = max(set(zs), key=zs.count) if zs else 0.0
+        flat = [(L, c, R, t) for L, c, R, t in self._planes() if self._on_floor(R, c, z0)]
+        res = FLOOR_RES_M
+        if flat:
+            pts = np.array([c for _, c, _, _ in flat])
+            span = max(L for L, _, _, _ in flat)
+            lo, hi = pts[:, :2].min(axis=0) - span - 0.5, pts[:, :2].max(axis=0) + span + 0.5
+        else:
+            lo, hi = np.zeros(2), np.full(2, res)
+        W, H = int(math.ceil((hi[0] - lo[0]) / res)), int(math.ceil((hi[1] - lo[1]) / res))
+        tex = np.full((H, W), FLOOR_LEVEL, dtype=np.float32)  # float: no rounding in the sampler
+        for L, c, R, t in flat:
+            half = L / 2 * (self.cells + 2) / self.cells
+            reach = half * math.sqrt(2)
+            c0, c1 = int((c[0] - reach - lo[0]) / res), int(math.ceil((c[0] + reach - lo[0]) / res))
+            r0, r1 = int((hi[1] - c[1] - reach) / res), int(math.ceil((hi[1] - c[1] + reach) / res))
+            cols, rows = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
+            X, Y = lo[0] + (cols + 0.5) * res - c[0], hi[1] - (rows + 0.5) * res - c[1]
+            u, v = X * R[0, 0] + Y * R[1, 0], X * R[0, 1] + Y * R[1, 1]
+            inside = (np.abs(u) < half) & (np.abs(v) < half)
+            S = t.shape[0]
+            tc = np.clip(((u + half) / (2 * half) * S).astype(int), 0, S - 1)
+            tr = np.clip(((half - v) / (2 * half) * S).astype(int), 0, S - 1)
+            tex[rows[inside], cols[inside]] = t[tr[inside], tc[inside]]
+        tex = np.clip(np.rint(tex), 0, 255).astype(np.uint8)  # 4x less memory to stream per frame
+        self._floor = (key, tex, z0, float(lo[0]), float(hi[1]))
+        return self._floor
+
+    def render(self, pos_ned_m, R_ned_body) -> np.ndarray:
+        import cv2
+
+        C, R_mc = self.camera_pose(pos_ned_m, R_ned_body)
+        R_cm = R_mc.T
+        H, W = self.rays.shape[:2]
+        ss = SUPERSAMPLE
+        _, ftex, z0, x_lo, y_hi = self._floor_texture()
+        # Floor plane z = z0: (X w, Y w, w) = A r for each ray r in the optical frame.
+        e = R_mc
+        A = np.stack([C[0] * e[2] + (z0 - C[2]) * e[0], C[1] * e[2] + (z0 - C[2]) * e[1], e[2]])
+        res = FLOOR_RES_M
+        S = np.array([[1 / res, 0, -x_lo / res - 0.5], [0, -1 / res, y_hi / res - 0.5], [0, 0, 1]])
+        out = np.empty((self.cam.height, self.cam.width), dtype=np.float32)
+        # Rays that reach the floor point down towards it: w has the sign of (z0 - Cz).
+        _render_floor(self.rays, S @ A, ftex, ss, 1.0 if z0 > C[2] else -1.0, FLOOR_LEVEL, out)
+        others = [p for p in self._planes() if not self._on_floor(p[2], p[1], z0)]
+        if others:
+            img = cv2.resize(out, (W, H), interpolation=cv2.INTER_NEAREST)
+            with np.errstate(divide="ignore"):
+                dz = self.rays32 @ e[2].astype(np.float32)
+                depth = np.where(dz * (z0 - C[2]) > 0, (z0 - C[2]) / np.where(dz == 0, 1, dz), np.inf)
+            depth = depth.reshape(H, W).astype(np.float32)
+        for length, centre, R, tex in (others if others else ()):
+            half = length / 2 * (self.cells + 2) / self.cells  # paper square: one white cell around
+            local = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]])
+            pc = (local @ R.T + centre - C) @ R_cm.T
+            if np.any(pc[:, 2] <= 1e-3):
+                continue
+            n = pc[:, :2] / pc[:, 2:3]
+            lo, hi = np.maximum(n.min(axis=0), self.n_lo), np.minimum(n.max(axis=0), self.n_hi)
+            if np.any(lo >= hi):
+                continue
+            gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], 5), np.linspace(lo[1], hi[1], 5))
+            grid = np.stack([gx.ravel(), gy.ravel(), np.ones(25)], axis=1)
+            px = self.cam.project(grid) * ss + (ss - 1) / 2
+            c0, r0 = np.floor(px.min(axis=0)).astype(int) - 2 * ss
+            c1, r1 = np.ceil(px.max(axis=0)).astype(int) + 2 * ss
+            c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, W), min(r1, H)
+            if c0 >= c1 or r0 >= r1:
+                continue
+            d_map = self.rays[r0:r1, c0:c1] @ R_mc.T  # ray directions in the map
+            normal = R[:, 2]
+            denom = d_map @ normal
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((centre - C) @ normal) / denom
+            hit = C + t[..., None] * d_map - centre
+            u = hit @ R[:, 0]
+            v = hit @ R[:, 1]
+            inside = (t > 0) & (np.abs(u) < half) & (np.abs(v) < half) & (t < depth[r0:r1, c0:c1])
+            if not inside.any():
+                continue
+            S = tex.shape[0]
+            col = np.clip(((u + half) / (2 * half) * S).astype(int), 0, S - 1)
+            row = np.clip(((half - v) / (2 * half) * S).astype(int), 0, S - 1)
+            patch = img[r0:r1, c0:c1]
+            patch[inside] = tex[row[inside], col[inside]]
+            depth[r0:r1, c0:c1][inside] = t[inside]
+        if others:
+            out = cv2.resize(img, (self.cam.width, self.cam.height), interpolation=cv2.INTER_AREA)
+        cfg = self.cfg
+        if cfg.exposure != 1.0:
+            out = out * cfg.exposure
+        if cfg.blur_sigma_px > 0:
+            out = cv2.GaussianBlur(out, (0, 0), cfg.blur_sigma_px)
+        if cfg.noise_std > 0:
+            out = out + self.rng.normal(0.0, cfg.noise_std, out.shape).astype(np.float32)
+        return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+    # ------------------------------------------------------------------ timing
+    def step(self, t_s: float, pos_ned_m, R_ned_body) -> list:
+        """Capture when a frame is due; return the frames whose latency has passed."""
+        if t_s >= self.next_t:
+            self.next_t = max(self.next_t + 1.0 / self.cfg.rate_hz, t_s)
+            self.queue.append((t_s + self.cfg.latency_s, t_s, self.render(pos_ned_m, R_ned_body)))
+            self.frames += 1
+        out = []
+        while self.queue and self.queue[0][0] <= t_s + 1e-9:
+            out.append(self.queue.pop(0))
+        return out
+
+
+FRAME_MAGIC = b"CLVF"
+FRAME_HEADER = "!4sIHHdd"  # magic, sequence, width, height, capture time (sim s), age at send (s)
+
+
+class CameraServer:
+    """Serves the synthetic camera's frames over TCP on loopback, as a network camera would:
+    each frame is a header (sequence, size, capture time, its age when sent) and 8-bit pixels.
+    A client that cannot keep up loses frames, like a real camera's driver drops them."""
+
+    def __init__(self, camera: SyntheticCamera, host: str = "127.0.0.1", port: int = 0):
+        import socket
+
+        self.camera = camera
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((host, port))
+        self.sock.listen(4)
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.clients: list = []
+        self.seq = 0
+        self.sent = 0
+        self.dropped = 0
+        self.paused_until = -math.inf  # fault injection: no frames while t < paused_until
+
+    def _accept(self):
+        import socket
+
+        while True:
+            try:
+                c, _ = self.sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            c.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 * 1024 * 1024)
+            c.setblocking(False)
+            self.clients.append([c, b""])
+
+    def step(self, t_s: float, pos_ned_m, R_ned_body):
+        import struct
+
+        self._accept()
+        if not self.clients:
+            self.camera.next_t = t_s  # nobody watching: do not render
+            self.camera.queue.clear()
+            return
+        for deliver_t, capture_t, img in self.camera.step(t_s, pos_ned_m, R_ned_body):
+            self.seq += 1
+            if t_s < self.paused_until:
+                continue
+            h, w = img.shape
+            data = struct.pack(FRAME_HEADER, FRAME_MAGIC, self.seq, w, h, capture_t, t_s - capture_t) + img.tobytes()
+            for cl in self.clients:
+                if cl[1]:  # still sending the last frame: this one is dropped for that client
+                    self.dropped += 1
+                    continue
+                cl[1] = data
+            self.sent += 1
+        self._flush()
+
+    def _flush(self):
+        for cl in list(self.clients):
+            if not cl[1]:
+                continue
+            try:
+                n = cl[0].send(cl[1])
+                cl[1] = cl[1][n:]
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                cl[0].close()
+                self.clients.remove(cl)
+
+    def close(self):
+        for cl in self.clients:
+            cl[0].close()
+        self.sock.close()
+
+
+def make_camera_server(map_path: str, camera_info: str | None, cfg: CameraConfig, port: int = 0,
+                       seed: int = 0) -> CameraServer:
+    from clover_stsmc.vision.camera import clover_camera, load_camera_info
+    from clover_stsmc.vision.maps import load_map
+
+    cam = load_camera_info(camera_info) if camera_info else clover_camera(cfg.width, cfg.height)
+    if (cam.width, cam.height) != (cfg.width, cfg.height):
+        cam = cam.rescaled(cfg.width, cfg.height)
+    return CameraServer(SyntheticCamera(load_map(map_path), cam, cfg=cfg, seed=seed), port=port)
