@@ -21,7 +21,7 @@ from clover_stsmc.vision.maps import MarkerMap, get_dictionary
 ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FLOOR_LEVEL = 150.0
 SUPERSAMPLE = 3
-FLOOR_RES_M = 0.002  # floor texture: 2 mm per texel, finer than a sub-pixel at 1 m
+FLOOR_RES_M = 0.004  # floor texture: 4 mm texels, each the area mean of 1 mm samples
 
 
 @dataclass(frozen=True)
@@ -84,11 +84,12 @@ class SyntheticCamera:
         d = get_dictionary(marker_map.dictionary)
         self.cells = d.markerSize + 2
         self.tex = {m.id: marker_texture(d, m.id) for m in marker_map.markers}
-        # Ghosts: foreign ids printed half a metre beside the first markers of the map.
+        # Ghosts: foreign ids (or map ids printed a second time) in the gaps of the map, one
+        # beside every map marker, so whatever the camera sees includes some.
         self.ghosts = []
-        for k, gid in enumerate(cfg.ghost_ids):
-            base = marker_map.markers[k % len(marker_map.markers)]
-            self.ghosts.append((gid, base.length_m, np.asarray(base.xyz_m) + np.array([0.5, 0.0, 0.0]), np.eye(3),
+        for k, m in enumerate(marker_map.markers if cfg.ghost_ids else ()):
+            gid = cfg.ghost_ids[k % len(cfg.ghost_ids)]
+            self.ghosts.append((gid, 0.6 * m.length_m, np.asarray(m.xyz_m) + np.array([0.5, 0.5, 0.0]), np.eye(3),
                                 marker_texture(d, gid)))
         ss = SUPERSAMPLE
         u = (np.arange(camera.width * ss) + 0.5) / ss - 0.5
@@ -142,19 +143,29 @@ class SyntheticCamera:
             lo, hi = np.zeros(2), np.full(2, res)
         W, H = int(math.ceil((hi[0] - lo[0]) / res)), int(math.ceil((hi[1] - lo[1]) / res))
         tex = np.full((H, W), FLOOR_LEVEL, dtype=np.float32)  # float: no rounding in the sampler
+        fine = 4  # each texel is the area mean of 4x4 samples: marker edges land between texels exactly
         for L, c, R, t in flat:
             half = L / 2 * (self.cells + 2) / self.cells
             reach = half * math.sqrt(2)
-            c0, c1 = int((c[0] - reach - lo[0]) / res), int(math.ceil((c[0] + reach - lo[0]) / res))
-            r0, r1 = int((hi[1] - c[1] - reach) / res), int(math.ceil((hi[1] - c[1] + reach) / res))
-            cols, rows = np.meshgrid(np.arange(c0, c1), np.arange(r0, r1))
-            X, Y = lo[0] + (cols + 0.5) * res - c[0], hi[1] - (rows + 0.5) * res - c[1]
+            c0, c1 = max(int((c[0] - reach - lo[0]) / res), 0), min(int(math.ceil((c[0] + reach - lo[0]) / res)), W)
+            r0, r1 = max(int((hi[1] - c[1] - reach) / res), 0), min(int(math.ceil((hi[1] - c[1] + reach) / res)), H)
+            if c0 >= c1 or r0 >= r1:
+                continue
+            fc = (np.arange((c1 - c0) * fine) + 0.5) / fine + c0
+            fr = (np.arange((r1 - r0) * fine) + 0.5) / fine + r0
+            cols, rows = np.meshgrid(fc, fr)
+            X, Y = lo[0] + cols * res - c[0], hi[1] - rows * res - c[1]
             u, v = X * R[0, 0] + Y * R[1, 0], X * R[0, 1] + Y * R[1, 1]
-            inside = (np.abs(u) < half) & (np.abs(v) < half)
+            inside = ((np.abs(u) < half) & (np.abs(v) < half)).astype(np.float32)
             S = t.shape[0]
             tc = np.clip(((u + half) / (2 * half) * S).astype(int), 0, S - 1)
             tr = np.clip(((half - v) / (2 * half) * S).astype(int), 0, S - 1)
-            tex[rows[inside], cols[inside]] = t[tr[inside], tc[inside]]
+            val = t[tr, tc] * inside
+            size = (c1 - c0, r1 - r0)
+            cover = cv2.resize(inside, size, interpolation=cv2.INTER_AREA)
+            paint = cv2.resize(val, size, interpolation=cv2.INTER_AREA)
+            roi = tex[r0:r1, c0:c1]
+            roi[:] = roi * (1.0 - cover) + paint
         tex = np.clip(np.rint(tex), 0, 255).astype(np.uint8)  # 4x less memory to stream per frame
         self._floor = (key, tex, z0, float(lo[0]), float(hi[1]))
         return self._floor

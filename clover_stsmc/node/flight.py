@@ -69,8 +69,10 @@ class FlightResult:
     log_path: str
     loop: dict
     transitions: list
-    rms_error_m: float | None = None
+    rms_error_m: float | None = None  # measured position (what the node saw) against the reference
     max_error_m: float | None = None
+    truth_rms_error_m: float | None = None  # the simulator's true position against it (dry runs)
+    truth_max_error_m: float | None = None
 
 
 class Node:

@@ -122,8 +122,15 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         time.sleep(0.2)
         if proc.poll() is not None:
             raise UserError(f"the simulator did not start: {proc.stderr.read().strip()}")
-        return fly(cfg, mission, MonotonicClock(speed), log_path, controller, quiet, truth_port,
-                   camera_spec=camera_spec)
+        clock = MonotonicClock(speed)
+        if cfg.node.pose == "sitl":
+            return fly(cfg, mission, clock, log_path, controller, quiet, truth_port, camera_spec=camera_spec)
+        rec = TruthRecorder(truth_port, clock)
+        try:
+            result = fly(cfg, mission, clock, log_path, controller, quiet, None, camera_spec=camera_spec)
+        finally:
+            rec.close()
+        return score_against_truth(result, rec.samples)
     finally:
         proc.terminate()
         try:
@@ -166,9 +173,13 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     if server_hook is not None:
         server_hook(srv)
 
+    truth: list = []
+
     def advance(t_s: float):
         while srv.t_s < t_s:
             srv.step()
+            if len(truth) == 0 or srv.t_s - truth[-1][0] >= 0.01:
+                truth.append((srv.t_s, srv.v.pos_ned_m[0].tolist()))
             if on_step is not None:
                 on_step(srv)
 
@@ -176,16 +187,88 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     try:
         result = fly(cfg, mission, VirtualClock(0.0, advance), log_path, controller, quiet, truth_port,
                      camera_spec=camera_spec)
+        result = score_against_truth(result, truth)
         result.server = srv
         return result
     finally:
         srv.close()
 
 
+class TruthRecorder:
+    """The simulator's ground truth, kept beside the flight only to score it afterwards (the
+    node never sees it): stamped on arrival with the node's clock, like the log's rows."""
+
+    def __init__(self, port: int, clock):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.2)
+        self.clock = clock
+        self.samples: list = []
+        self._stop = False
+        import threading
+
+        self.thread = threading.Thread(target=self._run, name="truth", daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        import json
+
+        while not self._stop:
+            try:
+                data = self.sock.recv(65535)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            try:
+                self.samples.append((self.clock.now(), json.loads(data)["pos_ned_m"]))
+            except (ValueError, KeyError):
+                continue
+
+    def close(self):
+        self._stop = True
+        self.thread.join(timeout=1.0)
+        self.sock.close()
+
+
+def score_against_truth(result: FlightResult, samples: list) -> FlightResult:
+    """RMS and max of |true position - reference| over the FLY rows of the log."""
+    import numpy as np
+
+    from .log import read_log
+
+    if len(samples) < 2:
+        return result
+    log = read_log(result.log_path)
+    t_truth = np.array([s[0] for s in samples])
+    p_truth = np.array([s[1] for s in samples], dtype=float)
+    errs = []
+    for k, state in enumerate(log["state"]):
+        if state != "FLY":
+            continue
+        try:
+            t = float(log["t_s"][k])
+            ref = np.array([float(log[f"ref_{a}_m"][k]) for a in "xyz"])
+        except ValueError:
+            continue
+        if not t_truth[0] <= t <= t_truth[-1]:
+            continue
+        truth = np.array([np.interp(t, t_truth, p_truth[:, i]) for i in range(3)])
+        errs.append(float(np.linalg.norm(truth - ref)))
+    if errs:
+        result.truth_rms_error_m = float(np.sqrt(np.mean(np.square(errs))))
+        result.truth_max_error_m = float(np.max(errs))
+    return result
+
+
 def summary_lines(result: FlightResult, controller: str) -> list[str]:
     lines = [f"flight: {result.state} ({result.reason}); exit {result.exit_code}"]
     if result.rms_error_m is not None:
-        lines.append(f"tracking ({controller}): RMS {result.rms_error_m * 100:.2f} cm, max {result.max_error_m * 100:.2f} cm")
+        lines.append(f"tracking ({controller}): RMS {result.rms_error_m * 100:.2f} cm, max {result.max_error_m * 100:.2f} cm"
+                     " (measured position)")
+    if result.truth_rms_error_m is not None:
+        lines.append(f"tracking, true position: RMS {result.truth_rms_error_m * 100:.2f} cm, "
+                     f"max {result.truth_max_error_m * 100:.2f} cm")
     lp = result.loop
     if "rate_hz" in lp:
         lines.append(f"loop: {lp['rate_hz']:.1f} Hz, period error p50 {lp['period_error_p50_ms']:.2f} ms, "

@@ -34,6 +34,7 @@ class DetectorConfig:
     adaptive_thresh_win_size_step: int = 10
     adaptive_thresh_constant: float = 7.0
     polygonal_approx_accuracy_rate: float = 0.03
+    track_window: bool = True  # one threshold window sized from the last pose while tracking
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,9 @@ class EstimatorConfig:
     jump_margin_m: float = 0.15
     reacquire_after_s: float = 1.0  # after this long without a pose, any consistent pose is accepted
     seed_max_age_s: float = 0.3
+    # A single marker read with a wrong id (a corrupted bit at the frame's edge) gives a pose a whole
+    # grid step away that nothing contradicts: acquire on two markers, then track on one.
+    min_markers_acquire: int = 2
 
 
 @dataclass(frozen=True)
@@ -77,8 +81,10 @@ class Stats:
     no_markers: int = 0
     rejected_reprojection: int = 0
     rejected_jump: int = 0
+    rejected_acquire: int = 0  # single-marker poses with nothing to confirm them
     dropped_markers: int = 0  # map markers discarded as outliers
     unknown_ids: int = 0
+    tracking_misses: int = 0  # frames the one-window detector under-saw, detected again in full
     reasons: dict = field(default_factory=dict)
 
 
@@ -116,6 +122,9 @@ class PoseEstimator:
         self.ext = extrinsics or default_extrinsics()
         self.detector_cfg = detector
         self.detector = make_detector(camera.width, marker_map.dictionary, detector)
+        self._tracking: dict = {}  # window size -> detector with that one threshold window
+        self.cell_m = float(np.median([m.length_m for m in marker_map.markers])) / (
+            get_dictionary(marker_map.dictionary).markerSize + 2)
         self.stats = Stats()
         self.last: VisionPose | None = None
         self._last_cam = None  # (rvec, tvec) of the last accepted solution, the next seed
@@ -124,9 +133,27 @@ class PoseEstimator:
     def set_camera(self, camera: CameraInfo):
         self.cam = camera
         self.detector = make_detector(camera.width, self.map.dictionary, self.detector_cfg)
+        self._tracking = {}
 
-    def detect(self, gray: np.ndarray):
-        corners, ids, _ = self.detector.detectMarkers(gray)
+    def _tracking_detector(self):
+        """While tracking, one adaptive-threshold window sized to the markers' cells at the last
+        pose's height halves the detector's cost (three windows are for not knowing the scale)."""
+        if not self.detector_cfg.track_window or self.last is None:
+            return None
+        height = float(self.last.pos_map_m[2] - np.median(self.map.corners()[:, :, 2]))
+        if height < 0.3:
+            return None
+        cell_px = self.cam.K[0, 0] * self.cell_m / height
+        win = int(min(max(2 * cell_px + 1, 3), 23)) | 1
+        det = self._tracking.get(win)
+        if det is None:
+            det = self._tracking[win] = make_detector(self.cam.width, self.map.dictionary,
+                                                      replace(self.detector_cfg, adaptive_thresh_win_size_min=win,
+                                                              adaptive_thresh_win_size_max=win))
+        return det
+
+    def detect(self, gray: np.ndarray, detector=None):
+        corners, ids, _ = (detector or self.detector).detectMarkers(gray)
         if ids is None:
             return np.zeros((0, 4, 2)), np.zeros(0, dtype=int)
         return np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2), ids.reshape(-1).astype(int)
@@ -139,11 +166,19 @@ class PoseEstimator:
         gray = image if image.ndim == 2 else __import__("cv2").cvtColor(image, 6)  # COLOR_BGR2GRAY
         self.cam.check_size(gray.shape[1], gray.shape[0])
         self.stats.frames += 1
+        fresh = self.last is not None and 0 <= t_s - self.last.t_s <= self.cfg.seed_max_age_s
+        tracking = self._tracking_detector() if fresh else None
+        if tracking is not None:
+            corners_px, ids = self.detect(gray, tracking)
+            if sum(self.map.index(i) is not None for i in ids) >= max(2, self.last.n_markers // 2):
+                return self.solve(corners_px, ids, t_s, tilt_rad)
+            self.stats.tracking_misses += 1
         corners_px, ids = self.detect(gray)
         return self.solve(corners_px, ids, t_s, tilt_rad)
 
     def solve(self, corners_px: np.ndarray, ids: np.ndarray, t_s: float, tilt_rad=None) -> VisionPose | None:
-        idx = np.array([self.map.index(i) if self.map.index(i) is not None else -1 for i in ids], dtype=int)
+        lookup = self.map.index
+        idx = np.array([-1 if (k := lookup(i)) is None else k for i in ids], dtype=int)
         self.stats.unknown_ids += int(np.sum(idx < 0))
         keep = idx >= 0
         if not keep.any():
@@ -153,22 +188,32 @@ class PoseEstimator:
         used_ids = ids[keep]
         fresh = self.last is not None and 0 <= t_s - self.last.t_s <= self.cfg.seed_max_age_s
         sol = self._solve_camera(obj, img, fresh, tilt_rad)
-        # One marker whose corners disagree with the rest (a reprint in the wrong place, a
-        # misdetection) is dropped, and the rest re-solved, while at least two remain.
-        while sol is not None and len(obj) > 2:
-            per = self._per_marker_error_px(obj, img, *sol[:2])
-            worst = int(np.argmax(per))
-            if per[worst] <= self.cfg.max_reprojection_px:
+        # The marker whose corners disagree most with the rest (a reprint in the wrong place, a
+        # misdetection, a corner pulled by blur at the image's edge) goes and the rest is solved
+        # again, while at least two remain: one bad marker pulls the first solution, so the
+        # worst is removed one at a time.
+        sq = None
+        while sol is not None:
+            sq = self._sq_residual_px(obj, img, sol[0], sol[1])  # (M, 4) squared, per corner
+            if len(obj) <= 2:
                 break
-            obj, img, used_ids = np.delete(obj, worst, 0), np.delete(img, worst, 0), np.delete(used_ids, worst)
+            per = sq.mean(axis=1)
+            worst = int(np.argmax(per))
+            if per[worst] <= self.cfg.max_reprojection_px ** 2:
+                break
+            keep = np.arange(len(obj)) != worst
+            obj, img, used_ids = obj[keep], img[keep], used_ids[keep]
             self.stats.dropped_markers += 1
             sol = self._solve_camera(obj, img, fresh, tilt_rad)
         if sol is None:
             return self._reject("rejected_reprojection", "no consistent solution")
         rvec, tvec, known = sol
-        err_px = self._rms_px(obj, img, rvec, tvec)
+        err_px = float(np.sqrt(sq.mean()))
         if not err_px <= self.cfg.max_reprojection_px:
             return self._reject("rejected_reprojection", f"reprojection {err_px:.2f} px")
+        tracking = self.last is not None and 0 <= t_s - self.last.t_s < self.cfg.reacquire_after_s
+        if not tracking and len(obj) < self.cfg.min_markers_acquire:
+            return self._reject("rejected_acquire", f"acquiring needs {self.cfg.min_markers_acquire} markers")
         pose = self._vehicle_pose(rvec, tvec, t_s, len(obj), tuple(int(i) for i in used_ids), err_px, known, obj, img)
         if self.last is not None:
             dt = t_s - self.last.t_s
@@ -300,13 +345,15 @@ class PoseEstimator:
         pc = obj.reshape(-1, 3) @ _rodrigues(rvec).T + np.asarray(tvec).reshape(3)
         return pc[:, :2] / pc[:, 2:3]
 
-    def _rms_px(self, obj, img, rvec, tvec) -> float:
+    def _sq_residual_px(self, obj, img, rvec, tvec) -> np.ndarray:
         d = (self._reproject(obj, rvec, tvec) - img.reshape(-1, 2)) * self.cam.K[0, 0]
-        return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+        return np.sum(d * d, axis=1).reshape(-1, 4)
+
+    def _rms_px(self, obj, img, rvec, tvec) -> float:
+        return float(np.sqrt(self._sq_residual_px(obj, img, rvec, tvec).mean()))
 
     def _per_marker_error_px(self, obj, img, rvec, tvec) -> np.ndarray:
-        d = (self._reproject(obj, rvec, tvec) - img.reshape(-1, 2)) * self.cam.K[0, 0]
-        return np.sqrt(np.mean(np.sum(d * d, axis=1).reshape(-1, 4), axis=1))
+        return np.sqrt(self._sq_residual_px(obj, img, rvec, tvec).mean(axis=1))
 
     def _vehicle_pose(self, rvec, tvec, t_s, n, ids, err_px, known, obj, img) -> VisionPose:
         R_mb, p_map = self._body_from_camera(rvec, tvec)
@@ -314,23 +361,28 @@ class PoseEstimator:
         return VisionPose(t_s, p_map, R_mb, ENU_NED @ p_map, ENU_NED @ R_mb, n, ids, err_px, std, known)
 
     def _position_std(self, obj, img, rvec, tvec, err_px) -> np.ndarray:
-        """sigma^2 (J^T J)^-1 over the camera pose, carried to the camera centre; sigma from
-        the residual, floored at 0.1 px so a perfect fit does not claim infinite precision."""
-        import cv2
-
-        _, J = cv2.projectPoints(np.ascontiguousarray(obj.reshape(-1, 3)), rvec, tvec, np.eye(3), np.zeros(0))
-        J6 = J[:, :6]
+        """sigma^2 (J^T J)^-1 with the camera pose parametrized by its centre C and a small
+        rotation w: X_cam = R exp(-[w]x) (X - C), so the position block is the camera centre's
+        directly. sigma from the residual, floored at 0.1 px so a perfect fit does not claim
+        infinite precision."""
+        R = _rodrigues(rvec)
+        X = obj.reshape(-1, 3)
+        C = -R.T @ np.asarray(tvec).reshape(3)
+        d = X - C
+        pc = d @ R.T
+        z = pc[:, 2]
+        n = len(X)
+        Jp = np.zeros((n, 2, 3))
+        Jp[:, 0, 0] = Jp[:, 1, 1] = 1.0 / z
+        Jp[:, 0, 2] = -pc[:, 0] / z ** 2
+        Jp[:, 1, 2] = -pc[:, 1] / z ** 2
+        skew = np.zeros((n, 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = d[:, 2], -d[:, 1], d[:, 0]
+        J = np.concatenate([Jp @ (R @ skew), Jp @ (-R)], axis=2).reshape(-1, 6)
         sigma = max(err_px, 0.1) / self.cam.K[0, 0]
         try:
-            cov = sigma ** 2 * np.linalg.inv(J6.T @ J6)
+            cov = sigma ** 2 * np.linalg.inv(J.T @ J)
         except np.linalg.LinAlgError:
             return np.full(3, np.inf)
-        # C = -R(r)^T t: its Jacobian over (r, t), numerically for r.
-        base = -_rodrigues(rvec).T @ tvec.reshape(3)
-        JC = np.zeros((3, 6))
-        for k in range(3):
-            dr = rvec.reshape(3).copy()
-            dr[k] += 1e-7
-            JC[:, k] = (-_rodrigues(dr).T @ tvec.reshape(3) - base) / 1e-7
-        JC[:, 3:] = -_rodrigues(rvec).T
-        return np.sqrt(np.clip(np.diag(JC @ cov @ JC.T), 0, None))
+        return np.sqrt(np.clip(np.diag(cov)[3:], 0, None))

@@ -246,7 +246,7 @@ def load_map(path: str | Path, dictionary: str | None = None) -> MarkerMap:
 
 
 def _num(v: float) -> str:
-    return f"{v:.6g}" if v != 0 else "0"
+    return f"{v:.12g}" if v != 0 else "0"
 
 
 def to_yaml_text(m: MarkerMap) -> str:
