@@ -93,3 +93,16 @@ def test_node_killed_in_flight_px4_failsafe_lands_it(tmp_path):
             if p.poll() is None:
                 p.kill()
         truth.close()
+
+
+def test_dry_run_on_the_camera_flies_and_lands(tmp_path):
+    # The whole product path as the README's main command runs it: a separate simulator process
+    # rendering the map, frames over TCP, MAVLink over UDP, here twice as fast as real time.
+    log = tmp_path / "f.csv"
+    out = subprocess.run(NODE + ["--sitl", "--pose", "aruco", "--speed", "2", "--trajectory", "hover",
+                                 "--altitude-m", "1.5", "--duration-s", "2", "--log", str(log), "--quiet"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "flight: DONE" in out.stdout and "true position" in out.stdout
+    true_rms_cm = float(out.stdout.split("true position: RMS ")[1].split(" cm")[0])
+    assert true_rms_cm < 3.0
