@@ -69,6 +69,7 @@ class NodeConfig:
     pose_coast_s: float = 0.25  # pose older than this: the observer coasts, integrators held
     pose_timeout_s: float = 1.0  # older than this: hand over to PX4 (on_pose_loss)
     on_pose_loss: str = "land"  # land (AUTO.LAND) or hold (AUTO.LOITER)
+    resync_m: float = 0.25  # innovation beyond which the observer restarts at the measurement
     heartbeat_timeout_s: float = 2.0
     preflight_timeout_s: float = 15.0
     min_battery_pct: float = 20.0
@@ -143,6 +144,7 @@ def parse_node(f: Fields) -> NodeConfig:
         pose_coast_s=f.number("pose_coast_s", d.pose_coast_s, 0.0, 10.0, lo_open=True),
         pose_timeout_s=f.number("pose_timeout_s", d.pose_timeout_s, 0.05, 30.0),
         on_pose_loss=f.choice("on_pose_loss", d.on_pose_loss, ("land", "hold")),
+        resync_m=f.number("resync_m", d.resync_m, 0.02, 100.0),
         heartbeat_timeout_s=f.number("heartbeat_timeout_s", d.heartbeat_timeout_s, 0.5, 30.0),
         preflight_timeout_s=f.number("preflight_timeout_s", d.preflight_timeout_s, 1.0, 600.0),
         min_battery_pct=f.number("min_battery_pct", d.min_battery_pct, 0.0, 100.0),

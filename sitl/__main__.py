@@ -25,6 +25,8 @@ def build_parser(prog: str = "python -m sitl") -> argparse.ArgumentParser:
     p.add_argument("--camera-info", default=None, help="camera_info YAML of the synthetic camera (default Clover 4.2)")
     p.add_argument("--camera-port", type=int, default=0, help="TCP port the camera's frames are served on")
     p.add_argument("--spawn-ned", default=None, help="N,E where the vehicle stands at start (metres)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND[@AT[+FOR]][=VALUE]",
+                   help="inject a fault, e.g. link_loss@12+5=0.3 (repeatable; see sitl/faults.py)")
     return p
 
 
@@ -68,6 +70,10 @@ def make_server(args):
             from .camera import make_camera_server
             srv.camera = make_camera_server(map_path, args.camera_info or sc.camera_info, sc.camera,
                                             args.camera_port, sc.seed)
+        from .faults import FaultInjector, parse_fault_flag
+        faults = sc.faults + tuple(parse_fault_flag(f) for f in args.fault)
+        if faults:
+            srv.faults = FaultInjector(srv, faults, sc.seed)
         return srv
     except OSError as exc:
         raise UserError(f"cannot bind {bind.host}:{bind.port} ({exc.strerror}); another SITL may hold it: "

@@ -120,6 +120,26 @@ class Autopilot:
         self._ctrl = build_controller(self._ctrl_cfg, 1, "pid")
         self._ctrl_state = None
 
+    def pilot_mode(self, t: float, mode: str):
+        """The pilot flips the RC mode switch: PX4 leaves OFFBOARD at once and holds in that mode."""
+        self._set_mode(mode, f"RC: pilot selected {mode}")
+
+    def reset_after_reboot(self, t: float):
+        """Power cycle: motors stop, modes and setpoints are forgotten."""
+        self.armed = False
+        self.v.armed[0] = 0.0
+        self.v.thrust_sp[0] = 0.0
+        self.failsafe = False
+        self.mode = "AUTO.LOITER"
+        self._armed_at = None
+        self._took_off = False
+        self._sp_last = -math.inf
+        self._sp_stream_start = -math.inf
+        self.att_target = None
+        self.pos_target = None
+        self._ctrl = None
+        self.statustext.append((6, "[boot] PX4 restarted"))
+
     def set_param(self, name: str, value) -> bool:
         if name not in self.params:
             return False

@@ -28,6 +28,7 @@ FLOOR_RES_M = 0.004  # floor texture: 4 mm texels, each the area mean of 1 mm sa
 class CameraConfig:
     rate_hz: float = 40.0  # the Clover 4.2's camera
     latency_s: float = 0.02  # capture to delivery
+    latency_jitter_s: float = 0.0  # uniform extra delay, per frame
     blur_sigma_px: float = 0.0
     noise_std: float = 0.0  # grey levels
     exposure: float = 1.0  # gain on the scene
@@ -84,13 +85,8 @@ class SyntheticCamera:
         d = get_dictionary(marker_map.dictionary)
         self.cells = d.markerSize + 2
         self.tex = {m.id: marker_texture(d, m.id) for m in marker_map.markers}
-        # Ghosts: foreign ids (or map ids printed a second time) in the gaps of the map, one
-        # beside every map marker, so whatever the camera sees includes some.
-        self.ghosts = []
-        for k, m in enumerate(marker_map.markers if cfg.ghost_ids else ()):
-            gid = cfg.ghost_ids[k % len(cfg.ghost_ids)]
-            self.ghosts.append((gid, 0.6 * m.length_m, np.asarray(m.xyz_m) + np.array([0.5, 0.5, 0.0]), np.eye(3),
-                                marker_texture(d, gid)))
+        self._dict = d
+        self._make_ghosts()
         ss = SUPERSAMPLE
         u = (np.arange(camera.width * ss) + 0.5) / ss - 0.5
         v = (np.arange(camera.height * ss) + 0.5) / ss - 0.5
@@ -104,6 +100,17 @@ class SyntheticCamera:
         self.next_t = 0.0
         self.queue: list = []  # (deliver_t, capture_t, image)
         self.frames = 0
+
+    def _make_ghosts(self):
+        # Ghosts: foreign ids (or map ids printed a second time) in the gaps of the map, one
+        # beside every map marker, so whatever the camera sees includes some.
+        d, cfg = self._dict, self.cfg
+        self.ghosts = []
+        for k, m in enumerate(self.map.markers if cfg.ghost_ids else ()):
+            gid = cfg.ghost_ids[k % len(cfg.ghost_ids)]
+            self.ghosts.append((gid, 0.6 * m.length_m, np.asarray(m.xyz_m) + np.array([0.5, 0.5, 0.0]), np.eye(3),
+                                marker_texture(d, gid)))
+        self._floor = None
 
     # ------------------------------------------------------------------ geometry
     def camera_pose(self, pos_ned_m, R_ned_body):
@@ -128,7 +135,7 @@ class SyntheticCamera:
         texture, so a frame is one projective resampling of it instead of a loop over markers."""
         import cv2
 
-        key = (tuple(self.cfg.occluded_ids), len(self.ghosts))
+        key = (tuple(self.cfg.occluded_ids), tuple(self.cfg.ghost_ids))
         if self._floor is not None and self._floor[0] == key:
             return self._floor
         zs = [round(m.xyz_m[2], 9) for m in self.map.markers if abs(m.rotation()[2, 2] - 1) < 1e-9]
@@ -244,12 +251,25 @@ class SyntheticCamera:
         """Capture when a frame is due; return the frames whose latency has passed."""
         if t_s >= self.next_t:
             self.next_t = max(self.next_t + 1.0 / self.cfg.rate_hz, t_s)
-            self.queue.append((t_s + self.cfg.latency_s, t_s, self.render(pos_ned_m, R_ned_body)))
+            delay = self.cfg.latency_s + (self.rng.uniform(0, self.cfg.latency_jitter_s)
+                                          if self.cfg.latency_jitter_s else 0.0)
+            self.queue.append((t_s + delay, t_s, self.render(pos_ned_m, R_ned_body)))
+            self.queue.sort(key=lambda q: q[0])
             self.frames += 1
         out = []
         while self.queue and self.queue[0][0] <= t_s + 1e-9:
             out.append(self.queue.pop(0))
         return out
+
+    def set_config(self, cfg: CameraConfig):
+        """Change what the camera does mid-flight (fault injection): rate, latency, blur, exposure,
+        occlusion, ghosts."""
+        if cfg == self.cfg:
+            return
+        ghosts_changed = cfg.ghost_ids != self.cfg.ghost_ids
+        self.cfg = cfg
+        if ghosts_changed:
+            self._make_ghosts()
 
 
 FRAME_MAGIC = b"CLVF"
@@ -276,6 +296,7 @@ class CameraServer:
         self.sent = 0
         self.dropped = 0
         self.paused_until = -math.inf  # fault injection: no frames while t < paused_until
+        self.blackout = False  # fault injection: frames captured but never delivered
 
     def _accept(self):
         import socket
@@ -301,7 +322,7 @@ class CameraServer:
             return
         for deliver_t, capture_t, img in self.camera.step(t_s, pos_ned_m, R_ned_body):
             self.seq += 1
-            if t_s < self.paused_until:
+            if t_s < self.paused_until or self.blackout:
                 continue
             h, w = img.shape
             data = struct.pack(FRAME_HEADER, FRAME_MAGIC, self.seq, w, h, capture_t, t_s - capture_t) + img.tobytes()

@@ -132,13 +132,37 @@ class SitlServer:
         self.vision = VisionInput()
         self._truth_hist: deque = deque(maxlen=1000)  # (t, pos_ned): what EKF2 would fuse against
         self.camera = None  # a CameraServer, when the scenario has a camera
+        self.faults = None  # a FaultInjector, when the scenario has faults
+        self.boot_t0 = 0.0
+        self.reboots = 0
 
     # ------------------------------------------------------------------ I/O
     def send(self, msg):
+        data = msg.pack(self.mav)
+        if self.faults is not None:
+            self.faults.up.push(self.t_s, data)
+            return
+        self._sendto(data)
+
+    def _sendto(self, data: bytes):
         try:
-            self.sock.sendto(msg.pack(self.mav), self.remote)
+            self.sock.sendto(data, self.remote)
         except OSError:
             pass  # nobody listening yet: UDP, like PX4
+
+    @property
+    def boot_s(self) -> float:
+        """Time since this autopilot booted (a reboot starts it again)."""
+        return self.t_s - self.boot_t0
+
+    def reboot(self):
+        """The flight controller restarts: motors stop, state is lost; while the fault lasts it is
+        silent (the injector holds the link down), then it is back, disarmed, with a new boot time."""
+        self.ap.reset_after_reboot(self.t_s)
+        self.boot_t0 = self.t_s
+        self.rates = dict(DEFAULT_RATES_HZ)
+        self.next_due = {k: self.t_s for k in self.rates}
+        self.reboots += 1
 
     def poll(self):
         while True:
@@ -148,21 +172,27 @@ class SitlServer:
                 return
             except OSError:
                 return
-            self._reset_parser()
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception:  # a malformed datagram must never stop the autopilot
+            if self.faults is not None:
+                self.faults.down.push(self.t_s, data)
+                continue
+            self._handle_datagram(data)
+
+    def _handle_datagram(self, data: bytes):
+        self._reset_parser()
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:  # a malformed datagram must never stop the autopilot
+            self.bad_packets += 1
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
                 self.bad_packets += 1
                 continue
-            for msg in msgs:
-                if msg.get_type() == "BAD_DATA":
-                    self.bad_packets += 1
-                    continue
-                self.received += 1
-                try:
-                    self.handle(msg)
-                except (ValueError, TypeError, OverflowError):
-                    self.bad_packets += 1
+            self.received += 1
+            try:
+                self.handle(msg)
+            except (ValueError, TypeError, OverflowError):
+                self.bad_packets += 1
 
     def _reset_parser(self):
         """UDP datagrams carry whole frames: a garbage datagram must not leave a partial frame behind
@@ -233,9 +263,9 @@ class SitlServer:
                 self.ap.set_param(pid, value)
                 self.send_param(pid, list(self.ap.params).index(pid))
         elif kind == "VISION_POSITION_ESTIMATE":
-            self.vision.receive(t, msg, self._truth_at)
+            self.vision.receive(self.boot_s, msg, lambda s: self._truth_at(s + self.boot_t0))
         elif kind == "TIMESYNC" and msg.tc1 == 0:
-            self.send(M.MAVLink_timesync_message(int(self.t_s * 1e9), msg.ts1))
+            self.send(M.MAVLink_timesync_message(int(self.boot_s * 1e9), msg.ts1))
 
     def send_param(self, name: str, index: int):
         value, ptype = self.ap.params[name]
@@ -306,7 +336,7 @@ class SitlServer:
 
     def emit(self, name: str):
         v, ap = self.v, self.ap
-        ms = int(self.t_s * 1000) & 0xFFFFFFFF
+        ms = int(self.boot_s * 1000) & 0xFFFFFFFF
         q = v.quat[0]
         if name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU") and self.att_noise > 0:
             dq = np.concatenate([[1.0], 0.5 * self.rng.normal(0, self.att_noise, 3)])
@@ -327,7 +357,7 @@ class SitlServer:
             r_bw = quat_to_rotmat(q).T
             specific = r_bw @ (v.accel_ned[0] - np.array([0.0, 0.0, 9.80665]))
             alt = -v.pos_ned_m[0, 2]
-            msg = M.MAVLink_highres_imu_message(int(self.t_s * 1e6), *specific, *rates, 0.2, 0.0, 0.4,
+            msg = M.MAVLink_highres_imu_message(int(self.boot_s * 1e6), *specific, *rates, 0.2, 0.0, 0.4,
                                                 1013.25 - alt * 0.12, 0.0, alt, 25.0, 0x1FFF, 0)
         elif name == "SYS_STATUS":
             volts, cur, rem = self._battery()
@@ -346,7 +376,7 @@ class SitlServer:
             msg = M.MAVLink_attitude_target_message(ms, 7, list(v.q_sp[0]), *v.rate_sp_out[0], float(v.thrust_sp[0]))
         elif name == "HOME_POSITION":
             msg = M.MAVLink_home_position_message(473977420, 85455940, 488000, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                                  0.0, 0.0, 0.0, int(self.t_s * 1e6))
+                                                  0.0, 0.0, 0.0, int(self.boot_s * 1e6))
         elif name == "AUTOPILOT_VERSION":
             msg = M.MAVLink_autopilot_version_message(CAPABILITIES, (1 << 24) | (15 << 16) | (4 << 8) | 255, 0, 0,
                                                       0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5157AB1E)
@@ -377,7 +407,12 @@ class SitlServer:
     # ------------------------------------------------------------------ the loop
     def step(self):
         """One physics step: inputs, PX4 logic, physics, outputs."""
+        if self.faults is not None:
+            self.faults.step(self.t_s)
         self.poll()
+        if self.faults is not None:
+            for data in self.faults.down.due(self.t_s):
+                self._handle_datagram(data)
         self.ap.tick(self.t_s)
         self.v.step(1)
         self.t_s = self.v.t_s
@@ -387,6 +422,9 @@ class SitlServer:
         if self.ap.armed:
             self.battery_used_mah += self._battery()[1] * self.v.dt_s / 3.6
         self.publish()
+        if self.faults is not None:
+            for data in self.faults.up.due(self.t_s):
+                self._sendto(data)
 
     def run(self, duration_s: float | None = None, speed: float = 1.0):
         """Real time (speed 1), faster (speed k), or as fast as the CPU allows (speed inf)."""

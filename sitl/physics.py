@@ -40,6 +40,9 @@ class VehicleBatch:
         self.rate_sp_out = np.zeros((n, 3))
         self.t_s = 0.0
         self.accel_ned = np.zeros((n, 3))  # last step's mean acceleration (for the IMU)
+        self.extra_acc = np.zeros((n, 3))  # injected: a gust beyond the disturbance model (m/s^2, NED)
+        self.rotor_gain = np.ones((n, 4))  # injected: a weak motor delivers a fraction of its command
+        self._acc = np.zeros((n, 3))
 
     def set_mass_scale(self, i: int, scale: float):
         self.params[i] = self.airframe.packed(scale)
@@ -51,7 +54,9 @@ class VehicleBatch:
             self.disturbances.advance(self.t_s, dt)
             inner_loop(self.state, self.q_sp, self.thrust_sp, self.rates_sp, self.use_rates, self.armed,
                        self.ctrl, self.gains, dt, self.motor, self.rate_sp_out)
-            step_dynamics(self.state, self.motor, self.params, self.disturbances.wind, self.disturbances.acc, dt)
+            self.motor *= self.rotor_gain
+            np.add(self.disturbances.acc, self.extra_acc, out=self._acc)
+            step_dynamics(self.state, self.motor, self.params, self.disturbances.wind, self._acc, dt)
             self.accel_ned = (self.state[:, 3:6] - v0) / dt
             self.t_s += dt
 

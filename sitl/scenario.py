@@ -24,6 +24,7 @@ class Scenario:
     map: str | None = None  # marker map the synthetic camera renders (None: no camera)
     camera_info: str | None = None  # the camera's calibration (default: the Clover 4.2 camera)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    faults: tuple = ()  # sitl.faults.Fault, on a schedule
 
 
 def load_scenario(path: str | Path | None) -> Scenario:
@@ -66,6 +67,7 @@ def load_scenario(path: str | Path | None) -> Scenario:
     cam = CameraConfig(
         rate_hz=cf.number("rate_hz", dc.rate_hz, 0.5, 500),
         latency_s=cf.number("latency_s", dc.latency_s, 0, 2),
+        latency_jitter_s=cf.number("latency_jitter_s", dc.latency_jitter_s, 0, 2),
         blur_sigma_px=cf.number("blur_sigma_px", dc.blur_sigma_px, 0, 20),
         noise_std=cf.number("noise_std", dc.noise_std, 0, 100),
         exposure=cf.number("exposure", dc.exposure, 0.05, 5),
@@ -77,10 +79,13 @@ def load_scenario(path: str | Path | None) -> Scenario:
     map_path = cf.text("map", None)
     cam_info = cf.text("camera_info", None)
     cf.done()
+    from .faults import parse_faults
+    faults = parse_faults(f.raw("faults", None), f)
     spawn = f.raw("spawn_ned_m", [0.0, 0.0])
     if not isinstance(spawn, list) or len(spawn) != 2 or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e4 for v in spawn):
         f.fail("spawn_ned_m", "must be [north, east] in metres")
     f.done()
     from dataclasses import replace
-    return replace(sc, camera=cam, map=map_path, camera_info=cam_info, spawn_ned_m=tuple(map(float, spawn)))
+    return replace(sc, camera=cam, map=map_path, camera_info=cam_info, spawn_ned_m=tuple(map(float, spawn)),
+                   faults=faults)

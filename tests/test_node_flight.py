@@ -118,10 +118,12 @@ def test_lost_heartbeat_stops_commanding_and_px4_fails_safe(tmp_path):
     def silence(srv):
         if srv.t_s > 10.0:
             srv.rates["HEARTBEAT"] = 0.0
-    r = lockstep(CFG, HOVER, tmp_path / "f.csv", on_step=silence)
+    # Telemetry still flows: the link is alive, but without heartbeats the node cannot see PX4's
+    # mode; after three heartbeat timeouts (6 s) it stops.
+    r = lockstep(CFG, Mission("hover", altitude_m=1.0, duration_s=20.0), tmp_path / "f.csv", on_step=silence)
     assert r.exit_code == flight.EXIT_LINK and r.state == flight.LINK_LOST
     t_lost = [t for t, _, new, _ in r.transitions if new == "LINK_LOST"][0]
-    assert 11.5 < t_lost < 13.5
+    assert 15.5 < t_lost < 17.5
 
 
 def test_controller_interface_makes_pid_one_word_away(tmp_path):

@@ -1,6 +1,7 @@
 """The node as users run it: real processes, real time, real UDP on 127.0.0.1."""
 
 import json
+import math
 import os
 import signal
 import socket
@@ -9,6 +10,7 @@ import sys
 import time
 
 from clover_stsmc.node.log import read_log
+from tests.fault_matrix import record
 from tests.sitl_helpers import free_udp_port
 
 NODE = [sys.executable, "-m", "clover_stsmc", "fly"]
@@ -85,9 +87,11 @@ def test_node_killed_in_flight_px4_failsafe_lands_it(tmp_path):
             modes.append((rec["t_s"], rec["mode"]))
             if not rec["armed"]:
                 break
-        assert not rec["armed"] and abs(rec["pos_ned_m"][2]) < 0.02, rec
-        t_land = min(t for t, m in modes if m == "AUTO.LAND")
-        assert 0.8 < t_land - t_kill < 1.8  # COM_OF_LOSS_T = 1 s
+        landed = not rec["armed"] and abs(rec["pos_ned_m"][2]) < 0.02
+        t_land = min((t for t, m in modes if m == "AUTO.LAND"), default=math.inf)
+        ok = landed and 0.8 < t_land - t_kill < 1.8  # COM_OF_LOSS_T = 1 s
+        assert record("SIGKILL of the node in flight", "PX4's offboard-loss failsafe lands it",
+                      f"AUTO.LAND {t_land - t_kill:.2f} s after the kill; landed {landed}", ok), rec
     finally:
         for p in (node, sim):
             if p.poll() is None:

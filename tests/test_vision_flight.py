@@ -91,3 +91,33 @@ def test_losing_the_camera_in_flight_lands_through_px4(tmp_path):
     assert not res.server.ap.armed and res.exit_code == 1
     reason = [r for _, a, b, r in res.transitions if b == "HANDOVER"][0]
     assert "pose lost" in reason
+
+
+def test_video_file_replay(tmp_path):
+    import time
+
+    from clover_stsmc.clock import MonotonicClock
+    from clover_stsmc.vision.capture import open_capture
+
+    cam = SyntheticCamera(CMIT, clover_camera())
+    path = tmp_path / "flight.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 40.0, (320, 240), isColor=False)
+    if not w.isOpened():
+        pytest.skip("this OpenCV build writes no MJPG")
+    for k in range(5):
+        w.write(cam.render([4.5, 4.0 + 0.05 * k, -1.5], np.eye(3)))
+    w.release()
+    clock = MonotonicClock()
+    cap = open_capture(str(path), clock)
+    est = PoseEstimator(CMIT, clover_camera())
+    got = []
+    try:
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not (cap.ended and got):
+            time.sleep(0.005)
+            got += cap.poll(clock.now())
+    finally:
+        cap.close()
+    assert got, "no frame replayed"
+    v = est.estimate(got[0].image, got[0].t_s)
+    assert v is not None and np.linalg.norm(v.pos_ned_m[:2] - [4.5, 4.0]) < 0.05

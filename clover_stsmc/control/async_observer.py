@@ -57,12 +57,15 @@ def _mean_input(a: Anchor, t_s: float) -> np.ndarray:
 
 
 def estimate(a: Anchor, t_s: float, gains: ObserverGains, frozen: bool = False,
-             max_correction_s: float = 0.1) -> ObserverState:
+             max_correction_s: float = 0.1, coast_dist_mps2=None) -> ObserverState:
     """The observer's estimate at t_s >= anchor time, without committing it.
 
     The last innovation is held for at most `max_correction_s` (a measurement
     interval); beyond that the observer coasts on pure prediction, so a lost
-    pose does not let a held innovation grow without bound.
+    pose does not let a held innovation grow without bound. `coast_dist_mps2`
+    replaces the disturbance estimate for that prediction: the instantaneous
+    one carries the measurement noise, and held for half a second it is worth
+    centimetres, so a caller passes a smoothed one.
     """
     dt = max(0.0, t_s - a.t_s)
     if dt == 0.0:
@@ -70,6 +73,8 @@ def estimate(a: Anchor, t_s: float, gains: ObserverGains, frozen: bool = False,
     corr = min(dt, max_correction_s)
     new = hosmo_update(a.state, a.pos_meas_m, _mean_input(a, a.t_s + corr), corr, gains)
     if dt > corr:
+        if coast_dist_mps2 is not None:
+            new = replace(new, dist_mps2=np.array(coast_dist_mps2, dtype=float).reshape(new.dist_mps2.shape))
         new = hosmo_predict(new, _mean_input(a, t_s), dt - corr)
     return replace(new, dist_mps2=a.state.dist_mps2.copy()) if frozen else new
 
@@ -84,3 +89,27 @@ def measure(a: Anchor, t_s: float, pos_meas_m, gains: ObserverGains, frozen: boo
     if before:
         keep = [(t_s, before[-1][1])] + keep
     return Anchor(t_s, np.atleast_2d(np.asarray(pos_meas_m, dtype=float)), st, tuple(keep))
+
+
+def innovation(a: Anchor, t_s: float, pos_meas_m, gains: ObserverGains, max_correction_s: float = 0.1) -> np.ndarray:
+    """(N,) distance between a measurement captured at t_s and the observer's prediction for it."""
+    pred = estimate(a, t_s, gains, max_correction_s=max_correction_s)
+    return np.linalg.norm(np.atleast_2d(np.asarray(pos_meas_m, dtype=float)) - pred.pos_m, axis=1)
+
+
+def resync(a: Anchor, t_s: float, pos_meas_m, vel_mps, gains: ObserverGains) -> Anchor:
+    """Restart the observer at a measurement, keeping its disturbance estimate.
+
+    The HOSMO converges for disturbances whose rate stays below the bound L it was tuned for; a
+    gust or a payload step far beyond it leaves the estimate metres behind, and the disturbance
+    channel then winds up and throws the vehicle back when the cause is gone. Far outside the
+    envelope, starting again from the measurement is the robust answer.
+    """
+    pred = estimate(a, t_s, gains)
+    p = np.atleast_2d(np.asarray(pos_meas_m, dtype=float))
+    st = ObserverState(p.copy(), np.atleast_2d(np.asarray(vel_mps, dtype=float)).copy(), pred.dist_mps2.copy())
+    keep = [(t, u) for t, u in a.inputs if t >= t_s]
+    before = [(t, u) for t, u in a.inputs if t < t_s]
+    if before:
+        keep = [(t_s, before[-1][1])] + keep
+    return Anchor(t_s, p, st, tuple(keep))

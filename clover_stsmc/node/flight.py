@@ -102,6 +102,12 @@ class Node:
         self.handover_asked_t = -math.inf
         self.requested_mode = None
         self.interrupts = 0
+        self.reboots_seen = 0
+        self.dist_lp = None  # the disturbance estimate smoothed over ~1 s, for coasting
+        self.prev_meas = None
+        self.resyncs = 0  # observer restarts after an innovation beyond node.resync_m
+        self._hte_t = None
+        self._t_app_last = -math.inf
         self.last_sp = None
         self.errors_m: list[float] = []
         self.stats = LoopStats(1.0 / cfg.control.rate_hz)
@@ -200,21 +206,52 @@ class Node:
             else:
                 gains = self.ctrl.observer_gains if self.ctrl is not None else None
                 if gains is not None:
-                    self.anchor = AO.measure(self.anchor, m.t_s, [m.pos_ned_m], gains, frozen)
+                    corr = 2.0 * self.meas_period_s
+                    innov = float(AO.innovation(self.anchor, m.t_s, [m.pos_ned_m], gains, corr)[0])
+                    if innov > self.cfg.node.resync_m and not frozen:
+                        self.anchor = AO.resync(self.anchor, m.t_s, [m.pos_ned_m], self._meas_velocity(m), gains)
+                        self.resyncs += 1
+                        self.row["resyncs"] = self.resyncs
+                    else:
+                        self.anchor = AO.measure(self.anchor, m.t_s, [m.pos_ned_m], gains, frozen)
+                    d = self.anchor.state.dist_mps2
+                    dt = min(0.2, max(0.0, m.t_s - self.last_meas_t)) if math.isfinite(self.last_meas_t) else 0.0
+                    k = 1.0 - math.exp(-dt / 1.0)
+                    self.dist_lp = d.copy() if self.dist_lp is None else self.dist_lp + k * (d - self.dist_lp)
                 else:
                     self.anchor = AO.start(m.t_s, [m.pos_ned_m])
             if math.isfinite(self.last_meas_t):
                 self.meas_period_s = 0.9 * self.meas_period_s + 0.1 * min(0.2, m.t_s - self.last_meas_t)
+            self.prev_meas = (m.t_s, np.asarray(m.pos_ned_m, dtype=float))
             self.last_meas_t = m.t_s
             self.row.update({f"meas_{a}_m": v for a, v in zip("xyz", m.pos_ned_m)})
+
+    def _meas_velocity(self, m) -> np.ndarray:
+        """Velocity from the last two measurements, for a resync (the estimate is what failed)."""
+        if self.prev_meas is not None and 0.01 <= m.t_s - self.prev_meas[0] <= 0.3:
+            return (np.asarray(m.pos_ned_m) - self.prev_meas[1]) / (m.t_s - self.prev_meas[0])
+        return AO.estimate(self.anchor, m.t_s, self.ctrl.observer_gains).vel_mps[0]
 
     # ------------------------------------------------------------------ states
     def _step_state(self, now: float):
         tel, nc = self.link.tel, self.cfg.node
-        hb_age = self.link.heartbeat_age(now)
+        hb_age = self.link.link_age(now)
         s = self.state
-        if s != WAIT_LINK and hb_age > nc.heartbeat_timeout_s and s not in TERMINAL:
-            self.goto(now, LINK_LOST, f"no heartbeat from PX4 for {hb_age:.1f} s; stopped commanding", EXIT_LINK)
+        if tel.reboots > self.reboots_seen and s not in TERMINAL:
+            # Whatever it was doing, PX4 has forgotten it; arming again is the pilot's decision.
+            self.reboots_seen = tel.reboots
+            if s != WAIT_LINK:
+                self.goto(now, LINK_LOST, "PX4 rebooted (its boot time went back); stopped, will not re-arm",
+                          EXIT_LINK)
+                return
+        beat_age = self.link.heartbeat_age(now)
+        if s != WAIT_LINK and s not in TERMINAL and (hb_age > nc.heartbeat_timeout_s
+                                                     or beat_age > 3 * nc.heartbeat_timeout_s):
+            # Silence is a lost link; telemetry without heartbeats (which carry mode and armed
+            # state) is one too, given three timeouts, since a lossy link drops single heartbeats.
+            what = f"nothing from PX4 for {hb_age:.1f} s" if hb_age > nc.heartbeat_timeout_s else \
+                f"no heartbeat from PX4 for {beat_age:.1f} s"
+            self.goto(now, LINK_LOST, f"{what}; stopped commanding", EXIT_LINK)
             return
         if self.interrupts and s in (WAIT_LINK, PREFLIGHT, PREROLL, OFFBOARD, ARMING):
             if tel.armed:
@@ -231,7 +268,7 @@ class Node:
         nc = self.cfg.node
         if self.link.heartbeat_age(now) < nc.heartbeat_timeout_s:
             M = _mav()
-            self.link.set_message_interval(now, M.MAVLINK_MSG_ID_ATTITUDE, 50.0)
+            self.link.set_message_interval(now, M.MAVLINK_MSG_ID_ATTITUDE, 100.0)
             self._ask_params(now)
             self.goto(now, PREFLIGHT, f"PX4 system {self.link.target_system} on {self.link.url}")
         elif now - self.t0 > nc.preflight_timeout_s:
@@ -422,11 +459,35 @@ class Node:
             return landed == LANDED_ON_GROUND
         return self.anchor.pos_meas_m[0, 2] > self.plan.home_ned_m[2] - 0.05
 
+    HOVER_THRUST_TAU_S = 3.0
+
+    def _estimate_hover_thrust(self, now: float, frozen: bool, coasting: bool):
+        """PX4's hover-thrust estimator, in our terms: a steady vertical disturbance estimate is a
+        wrong hover thrust, and a wrong hover thrust also scales every horizontal acceleration, which
+        the observer can only chase. So the hover thrust follows h / (1 - xi_z / g), slowly (3 s)
+        enough for the observer to hand its xi_z over as the model changes."""
+        if frozen or coasting or self.dist_lp is None or self.state not in (TAKEOFF, FLY):
+            self._hte_t = None
+            return
+        if self._hte_t is None:
+            self._hte_t = now
+            return
+        dt, self._hte_t = now - self._hte_t, now
+        ratio = min(1.6, max(0.6, 1.0 / (1.0 - float(self.dist_lp[0, 2]) / G_MPS2)))
+        h = self.hover_thrust + (1.0 - math.exp(-dt / self.HOVER_THRUST_TAU_S)) * (self.hover_thrust * ratio
+                                                                                    - self.hover_thrust)
+        self.hover_thrust = min(0.9, max(0.1, h))
+        self.ctrl.limits.hover_thrust[0] = self.hover_thrust
+        self.row["hover_thrust"] = self.hover_thrust
+
     def _control(self, now: float, hold: bool = False):
         frozen = self._frozen()
         coasting = self.pose_age(now) > self.cfg.node.pose_coast_s
+        self._estimate_hover_thrust(now, frozen, coasting)
         gains = self.ctrl.observer_gains
-        est = AO.estimate(self.anchor, now, gains, frozen or coasting, max_correction_s=2.0 * self.meas_period_s)
+        late = self.pose_age(now) > 2.5 * self.meas_period_s  # measurements are missing
+        est = AO.estimate(self.anchor, now, gains, frozen or coasting, max_correction_s=2.0 * self.meas_period_s,
+                          coast_dist_mps2=self.dist_lp if late and self.dist_lp is not None else None)
         if hold and self.last_sp is not None:
             t_plan = self._hold_t
         else:
@@ -443,8 +504,12 @@ class Node:
         thrust = float(sp.thrust[0])
         ramp = min(1.0, (now - self.t_armed) / THRUST_RAMP_S) if self.t_armed is not None else 1.0
         thrust *= ramp
-        u_app = zero if frozen else self._achieved_acceleration(now, thrust, sp.u_applied_mps2)
-        self.anchor = AO.applied(self.anchor, now, u_app)
+        if frozen:
+            t_app, u_app = now, zero
+        else:
+            t_app, u_app = self._achieved_acceleration(now, thrust, sp.u_applied_mps2)
+        self.anchor = AO.applied(self.anchor, max(t_app, self._t_app_last), u_app)
+        self._t_app_last = max(t_app, self._t_app_last)
         self._send(now, sp.q[0], thrust)
         err = float(np.linalg.norm(est.pos_m[0] - ref_s.pos_m))
         if self.state == FLY:
@@ -469,7 +534,7 @@ class Node:
         """
         tel = self.link.tel
         if now - tel.attitude_t > 0.1:
-            return fallback
+            return now, fallback
         cr, sr = math.cos(tel.roll_rad), math.sin(tel.roll_rad)
         cp, sp_ = math.cos(tel.pitch_rad), math.sin(tel.pitch_rad)
         cy, sy = math.cos(tel.yaw_rad), math.sin(tel.yaw_rad)
@@ -477,7 +542,9 @@ class Node:
         t = thrust * G_MPS2 / self.hover_thrust
         acc = -t * re3
         acc[2] += G_MPS2
-        return acc[None]
+        # Applied at now, not at the attitude's own (earlier) time: tried, it bought 15 % under
+        # 30 ms of link latency and cost twice that at 5 fps and under heavy blur.
+        return now, acc[None]
 
     def _send(self, now: float, q, thrust: float):
         self.last_sp = (tuple(float(x) for x in q), float(thrust))

@@ -66,6 +66,8 @@ class Telemetry:
     """What the node knows of the autopilot, with the node-clock time each item arrived."""
 
     heartbeat_t: float = -math.inf
+    rx_t: float = -math.inf  # anything from the autopilot we fly: the link is alive
+    attitude_stamp_t: float = -math.inf  # when the last ATTITUDE was true, on our clock (TIMESYNC)
     armed: bool = False
     mode: str = "UNKNOWN"
     system_status: int = 0
@@ -160,12 +162,14 @@ class Link:
             if src != self.target_system or msg.autopilot != M.MAV_AUTOPILOT_PX4:
                 return
             self.tel.heartbeat_t = now
+            self.tel.rx_t = now
             self.tel.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             self.tel.mode = px4_mode_name(msg.custom_mode) if msg.base_mode & 1 else "UNKNOWN"
             self.tel.system_status = msg.system_status
             return
         if self.target_system is None or src != self.target_system:
             return  # only the autopilot we fly
+        self.tel.rx_t = now
         for listener in self.listeners:
             listener(msg, now)
         if kind == "TIMESYNC":
@@ -183,11 +187,19 @@ class Link:
         if kind == "ATTITUDE":
             vals = (msg.roll, msg.pitch, msg.yaw)
             if all(math.isfinite(v) for v in vals):
-                self.attitude_history.append((now, msg.roll, msg.pitch))
-                self.tel.attitude_t = now
-                self.tel.roll_rad, self.tel.pitch_rad, self.tel.yaw_rad = vals
                 if msg.time_boot_ms + 5000 < self.tel.boot_ms:  # time went backwards: it rebooted
                     self.tel.reboots += 1
+                elif msg.time_boot_ms <= self.tel.boot_ms:
+                    return  # a duplicate, or overtaken on the way: the newer one is already in
+                # Stamped by its own clock (PX4's boot time through TIMESYNC) when we have it,
+                # so link latency does not age the attitude the observer's input is built from.
+                t_att = now
+                if self.px4_offset_s is not None:
+                    t_att = min(now, msg.time_boot_ms * 1e-3 - self.px4_offset_s)
+                self.attitude_history.append((t_att, msg.roll, msg.pitch))
+                self.tel.attitude_t = now
+                self.tel.attitude_stamp_t = t_att
+                self.tel.roll_rad, self.tel.pitch_rad, self.tel.yaw_rad = vals
                 self.tel.boot_ms = msg.time_boot_ms
         elif kind == "LOCAL_POSITION_NED":
             vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
@@ -302,6 +314,11 @@ class Link:
 
     def heartbeat_age(self, now: float) -> float:
         return now - self.tel.heartbeat_t
+
+    def link_age(self, now: float) -> float:
+        """Since anything last came from our autopilot. A lossy link drops heartbeats (1 Hz) long
+        before it drops everything: liveness is judged on all traffic, like PX4's own datalink check."""
+        return now - self.tel.rx_t
 
     def close(self):
         try:

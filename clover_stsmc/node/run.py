@@ -170,6 +170,10 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
 
         srv.camera = make_camera_server(map_path, sc.camera_info or cfg.vision.camera_info, sc.camera, 0, sc.seed)
         camera_spec = f"sitl:127.0.0.1:{srv.camera.port}"
+    if sc.faults:
+        from sitl.faults import FaultInjector
+
+        srv.faults = FaultInjector(srv, sc.faults, sc.seed)
     if server_hook is not None:
         server_hook(srv)
 

@@ -44,11 +44,14 @@ class EstimatorConfig:
     max_reprojection_px: float = 2.0
     max_speed_mps: float = 5.0  # a pose further from the last than this allows is a jump
     jump_margin_m: float = 0.15
+    max_accel_mps2: float = 15.0  # beyond the constant-velocity prediction, per frame interval
+    max_tilt_disagreement_deg: float = 8.0  # against PX4's roll and pitch at the frame's time
     reacquire_after_s: float = 1.0  # after this long without a pose, any consistent pose is accepted
     seed_max_age_s: float = 0.3
     # A single marker read with a wrong id (a corrupted bit at the frame's edge) gives a pose a whole
     # grid step away that nothing contradicts: acquire on two markers, then track on one.
     min_markers_acquire: int = 2
+    single_marker_gap_s: float = 0.12
 
 
 @dataclass(frozen=True)
@@ -82,8 +85,11 @@ class Stats:
     rejected_reprojection: int = 0
     rejected_jump: int = 0
     rejected_acquire: int = 0  # single-marker poses with nothing to confirm them
+    rejected_tilt: int = 0  # roll/pitch far from PX4's
     dropped_markers: int = 0  # map markers discarded as outliers
     unknown_ids: int = 0
+    duplicate_ids: int = 0  # detections of an id seen more than once in a frame
+    gated: int = 0  # map markers far from where the track predicts them
     tracking_misses: int = 0  # frames the one-window detector under-saw, detected again in full
     reasons: dict = field(default_factory=dict)
 
@@ -128,6 +134,7 @@ class PoseEstimator:
         self.stats = Stats()
         self.last: VisionPose | None = None
         self._last_cam = None  # (rvec, tvec) of the last accepted solution, the next seed
+        self._last_vel = None  # map-frame velocity from the last accepted poses
 
     # ------------------------------------------------------------------ public
     def set_camera(self, camera: CameraInfo):
@@ -181,12 +188,35 @@ class PoseEstimator:
         idx = np.array([-1 if (k := lookup(i)) is None else k for i in ids], dtype=int)
         self.stats.unknown_ids += int(np.sum(idx < 0))
         keep = idx >= 0
+        # A map marker exists once: an id seen twice in one frame is a reprint or a misread, and
+        # nothing tells which copy is real, so neither is used.
+        if len(ids) > 1:
+            u, counts = np.unique(ids, return_counts=True)
+            twice = np.isin(ids, u[counts > 1])
+            if twice.any():
+                self.stats.duplicate_ids += int(twice.sum())
+                keep &= ~twice
         if not keep.any():
             return self._reject("no_markers", "no map markers in view")
         obj = self.map.corners()[idx[keep]]  # (M, 4, 3)
         img = self.cam.undistort_to_normalized(corners_px[keep].reshape(-1, 2)).reshape(-1, 4, 2)
         used_ids = ids[keep]
         fresh = self.last is not None and 0 <= t_s - self.last.t_s <= self.cfg.seed_max_age_s
+        if fresh and self._last_cam is not None:
+            # While tracking, a map marker can only be near where the last pose puts it: a copy
+            # printed elsewhere (and seen alone, so the rule above cannot catch it) is not.
+            R = _rodrigues(self._last_cam[0])
+            centre = obj.mean(axis=1) @ R.T + self._last_cam[1].reshape(3)
+            ok_z = centre[:, 2] > 0.05
+            pred = centre[:, :2] / np.where(ok_z, centre[:, 2], 1.0)[:, None]
+            reach_m = self.cfg.max_speed_mps * (t_s - self.last.t_s) + self.cfg.jump_margin_m
+            gate = reach_m / np.maximum(centre[:, 2], 0.05) + 0.02
+            near = ok_z & (np.linalg.norm(img.mean(axis=1) - pred, axis=1) <= gate)
+            if not near.all():
+                self.stats.gated += int((~near).sum())
+                obj, img, used_ids = obj[near], img[near], used_ids[near]
+                if not len(obj):
+                    return self._reject("no_markers", "no map marker where the track expects one")
         sol = self._solve_camera(obj, img, fresh, tilt_rad)
         # The marker whose corners disagree most with the rest (a reprint in the wrong place, a
         # misdetection, a corner pulled by blur at the image's edge) goes and the rest is solved
@@ -211,16 +241,35 @@ class PoseEstimator:
         err_px = float(np.sqrt(sq.mean()))
         if not err_px <= self.cfg.max_reprojection_px:
             return self._reject("rejected_reprojection", f"reprojection {err_px:.2f} px")
-        tracking = self.last is not None and 0 <= t_s - self.last.t_s < self.cfg.reacquire_after_s
+        # One marker alone is trusted only right after a pose it continues (a few frames): a copy
+        # of a map id printed elsewhere, seen alone after a gap, is indistinguishable from it.
+        tracking = self.last is not None and 0 <= t_s - self.last.t_s <= self.cfg.single_marker_gap_s
         if not tracking and len(obj) < self.cfg.min_markers_acquire:
             return self._reject("rejected_acquire", f"acquiring needs {self.cfg.min_markers_acquire} markers")
         pose = self._vehicle_pose(rvec, tvec, t_s, len(obj), tuple(int(i) for i in used_ids), err_px, known, obj, img)
+        if tilt_rad is not None and not known:
+            # PX4's attitude is good to a degree; a PnP that fits wrong markers bends the vehicle.
+            r, p, _ = pose.rpy_ned_rad
+            off = math.degrees(max(abs(r - tilt_rad[0]), abs(p - tilt_rad[1])))
+            if off > self.cfg.max_tilt_disagreement_deg:
+                return self._reject("rejected_tilt", f"tilt {off:.1f} deg from PX4's")
         if self.last is not None:
             dt = t_s - self.last.t_s
             if 0 <= dt < self.cfg.reacquire_after_s:
-                jump = float(np.linalg.norm(pose.pos_map_m - self.last.pos_map_m))
-                if jump > self.cfg.max_speed_mps * dt + self.cfg.jump_margin_m:
+                if self._last_vel is not None:
+                    # Where the last motion leads, give or take what the vehicle can accelerate.
+                    jump = float(np.linalg.norm(pose.pos_map_m - (self.last.pos_map_m + self._last_vel * dt)))
+                    limit = 0.5 * self.cfg.max_accel_mps2 * dt * dt + self.cfg.jump_margin_m
+                else:
+                    jump = float(np.linalg.norm(pose.pos_map_m - self.last.pos_map_m))
+                    limit = self.cfg.max_speed_mps * dt + self.cfg.jump_margin_m
+                if jump > limit:
                     return self._reject("rejected_jump", f"jump of {jump:.2f} m in {dt:.3f} s")
+            if 0.01 <= dt <= 0.3:
+                v = (pose.pos_map_m - self.last.pos_map_m) / dt
+                self._last_vel = v if self._last_vel is None else 0.5 * (self._last_vel + v)
+            else:
+                self._last_vel = None
         self.last = pose
         self._last_cam = (rvec, tvec)
         self.stats.poses += 1
