@@ -120,6 +120,7 @@ def _add_fly(sub):
     p.add_argument("--config", type=Path, default=None, help="configuration YAML (control: and node: sections)")
     p.add_argument("--connection", default=None, help="udpin:127.0.0.1:14540 (default), udpout:HOST:PORT, "
                                                       "tcp:HOST:PORT, serial:/dev/ttyAMA0:921600, /dev/ttyACM0")
+    p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (chmod 600); unsigned traffic is refused")
     p.add_argument("--target-system", type=bounded(int, 1, 255), default=None, help="PX4 system id to fly")
     p.add_argument("--pose", choices=["mavlink", "sitl", "aruco"], default=None,
                    help="position source (default mavlink; sitl with --sitl)")
@@ -158,6 +159,8 @@ def _cmd_fly(args) -> int:
         node_kw["connection"] = args.connection
     if args.target_system:
         node_kw["target_system"] = args.target_system
+    if args.signing_key:
+        node_kw["signing_key"] = args.signing_key
     # A map means the camera flies; a dry run without one flies on the simulator's truth.
     pose = args.pose or ("aruco" if args.map else ("sitl" if args.sitl else None))
     if pose:
@@ -342,6 +345,22 @@ def _cmd_calibrate(args) -> int:
     return 0
 
 
+def _add_signing(sub):
+    p = sub.add_parser("signing-key", help="make a MAVLink 2 signing key file (mode 600)")
+    p.add_argument("action", choices=["new"])
+    p.add_argument("path", type=Path)
+    p.set_defaults(func=_cmd_signing)
+
+
+def _cmd_signing(args) -> int:
+    from .signing import new_key
+
+    new_key(args.path)
+    print(f"{args.path}: new 32-byte key, mode 600. Give the same file to the node (--signing-key) and the "
+          f"same key to the autopilot (or to `clover-stsmc sitl --signing-key`).")
+    return 0
+
+
 def _add_sitl(sub):
     # Listed for --help; main() forwards `sitl ...` whole, since argparse cannot pass options through.
     sub.add_parser("sitl", help="run the simulated PX4 autopilot (same as python -m sitl)", add_help=False)
@@ -357,6 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plot(sub)
     _add_map(sub)
     _add_calibrate(sub)
+    _add_signing(sub)
     _add_sitl(sub)
     return parser
 

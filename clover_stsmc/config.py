@@ -77,6 +77,7 @@ class NodeConfig:
     preroll_s: float = 1.0  # setpoints streamed before asking for OFFBOARD
     land_timeout_s: float = 90.0
     log_dir: str = "flight-logs"
+    signing_key: str | None = None  # MAVLink 2 signing key file (chmod 600)
     sitl_pose_noise_m: float = 0.0
     sitl_pose_latency_s: float = 0.0
     sitl_pose_rate_hz: float = 50.0
@@ -152,6 +153,7 @@ def parse_node(f: Fields) -> NodeConfig:
         preroll_s=f.number("preroll_s", d.preroll_s, 0.2, 10.0),
         land_timeout_s=f.number("land_timeout_s", d.land_timeout_s, 5.0, 3600.0),
         log_dir=f.text("log_dir", d.log_dir),
+        signing_key=f.text("signing_key", d.signing_key),
         sitl_pose_noise_m=f.number("sitl_pose_noise_m", d.sitl_pose_noise_m, 0.0, 1.0),
         sitl_pose_latency_s=f.number("sitl_pose_latency_s", d.sitl_pose_latency_s, 0.0, 1.0),
         sitl_pose_rate_hz=f.number("sitl_pose_rate_hz", d.sitl_pose_rate_hz, 1.0, 1000.0),

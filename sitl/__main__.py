@@ -25,6 +25,7 @@ def build_parser(prog: str = "python -m sitl") -> argparse.ArgumentParser:
     p.add_argument("--camera-info", default=None, help="camera_info YAML of the synthetic camera (default Clover 4.2)")
     p.add_argument("--camera-port", type=int, default=0, help="TCP port the camera's frames are served on")
     p.add_argument("--spawn-ned", default=None, help="N,E where the vehicle stands at start (metres)")
+    p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file: sign all, refuse unsigned")
     p.add_argument("--fault", action="append", default=[], metavar="KIND[@AT[+FOR]][=VALUE]",
                    help="inject a fault, e.g. link_loss@12+5=0.3 (repeatable; see sitl/faults.py)")
     return p
@@ -63,8 +64,12 @@ def make_server(args):
         raise UserError("--bind and --remote take HOST:PORT, e.g. 127.0.0.1:14580")
     truth = Endpoint("127.0.0.1", args.truth_port) if args.truth_port else None
     try:
+        key = None
+        if args.signing_key:
+            from clover_stsmc.signing import load_key
+            key = load_key(args.signing_key)
         srv = SitlServer(ap, bind, remote, truth, position_noise_m=sc.position_noise_m,
-                         attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed)
+                         attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed, signing_key=key)
         map_path = args.map or sc.map
         if map_path:
             from .camera import make_camera_server

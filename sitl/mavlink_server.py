@@ -105,7 +105,7 @@ class SitlServer:
     def __init__(self, autopilot: Autopilot, bind: Endpoint = Endpoint("127.0.0.1", 14580),
                  remote: Endpoint = Endpoint("127.0.0.1", 14540), truth: Endpoint | None = None,
                  system_id: int = 1, component_id: int = 1, position_noise_m: float = 0.0,
-                 attitude_noise_rad: float = 0.0, seed: int = 0):
+                 attitude_noise_rad: float = 0.0, seed: int = 0, signing_key: bytes | None = None):
         self.ap, self.v = autopilot, autopilot.v
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((bind.host, bind.port))
@@ -115,6 +115,11 @@ class SitlServer:
         self.truth = (truth.host, truth.port) if truth else None
         self.mav = M.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
+        if signing_key is not None:
+            # Like PX4 >= 1.17 with a key: everything sent is signed, and unsigned or wrongly
+            # signed commands and setpoints are dropped (counted in bad_packets).
+            from clover_stsmc.signing import enable
+            enable(self.mav, signing_key, link_id=0)
         self.sysid, self.compid = system_id, component_id
         self.rates = dict(DEFAULT_RATES_HZ)
         self.next_due = {k: 0.0 for k in self.rates}

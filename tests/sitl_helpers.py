@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import socket
 import threading
 import time
 
@@ -17,17 +16,13 @@ from sitl.physics import VehicleBatch
 from sitl.vehicle import load_airframe
 
 
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from clover_stsmc.node.run import free_udp_port  # noqa: E402  (one implementation, re-exported)
 
 
 @contextlib.contextmanager
 def running_sitl(remote_port: int | None = None, speed: float = 1.0, preflight_failure=None,
-                 disturbance: DisturbanceConfig | None = None, truth_port=None, client: bool = True):
+                 disturbance: DisturbanceConfig | None = None, truth_port=None, client: bool = True,
+                 signing_key: bytes | None = None):
     """Yields (client or None, server). The server runs in a thread, over real UDP on 127.0.0.1."""
     conn = None
     if client:
@@ -36,7 +31,7 @@ def running_sitl(remote_port: int | None = None, speed: float = 1.0, preflight_f
     vb = VehicleBatch(load_airframe("clover4"), 1, disturbance=disturbance)
     ap = Autopilot(vb, preflight_failure=preflight_failure)
     truth = Endpoint("127.0.0.1", truth_port) if truth_port else None
-    srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", remote_port), truth)
+    srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", remote_port), truth, signing_key=signing_key)
     th = threading.Thread(target=srv.run, kwargs={"speed": speed}, daemon=True)
     th.start()
     try:

@@ -100,7 +100,7 @@ class Link:
     MAX_TRIES = 4
 
     def __init__(self, url: str, system_id: int = 1, component_id: int = 191, target_system: int | None = None,
-                 heartbeat_hz: float = 1.0):
+                 heartbeat_hz: float = 1.0, signing_key: bytes | None = None):
         device, baud = parse_connection(url)
         try:
             kw = {"baud": baud} if baud else {}
@@ -109,6 +109,11 @@ class Link:
         except OSError as exc:
             raise UserError(f"connection {url!r}: {exc.strerror or exc}; is the port free and the device there?")
         self.conn.mav.robust_parsing = True
+        if signing_key is not None:
+            from ..signing import enable
+
+            # Signed both ways; unsigned or wrongly signed traffic from anyone is dropped.
+            enable(self.conn.mav, signing_key, link_id=1)
         self.url = url
         self.target_system = target_system
         self.target_component = 1

@@ -22,12 +22,17 @@ from .pose import MavlinkPose, SitlTruthPose
 from .status import Status
 
 
-def free_tcp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A port free on loopback now: a real PX4 SITL or another test may hold 14540/14580."""
+    s = socket.socket(socket.AF_INET, kind)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+def free_tcp_port() -> int:
+    return free_port(socket.SOCK_STREAM)
 
 
 def with_sitl_vision(cfg: Config) -> Config:
@@ -50,11 +55,7 @@ def default_log_path(cfg: Config) -> Path:
 
 
 def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+    return free_port(socket.SOCK_DGRAM)
 
 
 def make_pose(cfg: Config, link: Link, truth_port: int | None, clock=None, camera_spec: str | None = None):
@@ -77,7 +78,12 @@ def fly(cfg: Config, mission: Mission, clock, log_path: Path, controller: str | 
         quiet: bool = False, truth_port: int | None = None, status_stream=None,
         camera_spec: str | None = None) -> FlightResult:
     nc = cfg.node
-    link = Link(nc.connection, nc.system_id, nc.component_id, nc.target_system or None)
+    key = None
+    if nc.signing_key:
+        from ..signing import load_key
+
+        key = load_key(nc.signing_key)
+    link = Link(nc.connection, nc.system_id, nc.component_id, nc.target_system or None, signing_key=key)
     pose = None
     log = None
     try:
@@ -106,6 +112,8 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         cmd += ["--scenario", scenario]
     if paper_disturbance:
         cmd += ["--paper-disturbance"]
+    if cfg.node.signing_key:
+        cmd += ["--signing-key", cfg.node.signing_key]
     camera_spec = None
     if cfg.node.pose == "aruco":
         cfg = with_sitl_vision(cfg)
@@ -163,8 +171,14 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     else:
         vb.state[:, 0:2] = sc.spawn_ned_m
     ap = Autopilot(vb, preflight_failure=sc.preflight_failure)
+    key = None
+    if cfg.node.signing_key:
+        from ..signing import load_key
+
+        key = load_key(cfg.node.signing_key)
     srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", node_port), Endpoint("127.0.0.1", truth_port),
-                     position_noise_m=sc.position_noise_m, attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed)
+                     position_noise_m=sc.position_noise_m, attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed,
+                     signing_key=key)
     if map_path is not None:
         from sitl.camera import make_camera_server
 
