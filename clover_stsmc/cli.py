@@ -345,6 +345,57 @@ def _cmd_calibrate(args) -> int:
     return 0
 
 
+def _add_campaign(sub):
+    p = sub.add_parser("campaign", help="many simulated flights: summary, figures, robustness, gain tuning")
+    p.add_argument("file", type=Path, help="campaign YAML")
+    p.add_argument("--out", type=Path, default=None, help="results folder (default: beside the file)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=bounded(int, 1, 1024), default=None, help="local processes (default: all cores)")
+    p.add_argument("--ray-address", default=None, help="Ray cluster address (default: a local Ray)")
+    p.add_argument("--tune", action="store_true", help="write the best gains (p95 under the chattering bound)")
+    p.add_argument("--tv-max", type=float, default=None, help="--tune: chattering bound, total variation per s")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_campaign)
+
+
+def _cmd_campaign(args) -> int:
+    from tqdm import tqdm
+
+    from .campaign.figures import plot_all
+    from .campaign.run import read_results, run_campaign, summary, summary_table, tune, tuned_config_text
+    from .campaign.spec import load_campaign
+
+    c = load_campaign(args.file)
+    out = args.out or args.file.with_suffix("")
+    total = sum(t[4] - t[3] for t in c.tasks())
+    bar = tqdm(total=total, desc="flights", unit="flight", disable=args.quiet, smoothing=0.1)
+    from .campaign.run import done_tasks
+    done = done_tasks(out / "flights.csv", c)
+    bar.update(sum(t[4] - t[3] for t in c.tasks() if t[0] in done))
+    try:
+        path = run_campaign(c, out, args.backend, args.workers, args.ray_address, progress=bar.update)
+    finally:
+        bar.close()
+    res = read_results(path)
+    rows = summary(res)
+    text = summary_table(rows)
+    (out / "summary.txt").write_text(text + "\n")
+    figs = plot_all(res, out, c.map_axes)
+    print(text)
+    print(f"results: {path}; summary: {out / 'summary.txt'}; figures: {', '.join(f.name for f in figs)}")
+    if args.tune:
+        tv_max = args.tv_max if args.tv_max is not None else c.tv_max_per_s
+        best = tune(rows, tv_max)
+        if best is None:
+            raise UserError(f"--tune: no STSMC gain point flies every flight with TV <= {tv_max:g}/s; "
+                            f"raise --tv-max or widen the grid")
+        cfg_path = out / "tuned.yaml"
+        cfg_path.write_text(tuned_config_text(best, c))
+        print(f"tuned: {cfg_path} (p95 {best['p95_cm']:.2f} cm at TV {best['median_tv']:.1f}/s); "
+              f"fly it with --config {cfg_path}")
+    return 0
+
+
 def _add_signing(sub):
     p = sub.add_parser("signing-key", help="make a MAVLink 2 signing key file (mode 600)")
     p.add_argument("action", choices=["new"])
@@ -377,6 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_map(sub)
     _add_calibrate(sub)
     _add_signing(sub)
+    _add_campaign(sub)
     _add_sitl(sub)
     return parser
 

@@ -1,0 +1,1 @@
+"""Campaigns: many simulated flights at once, summaries, robustness maps, gain tuning."""

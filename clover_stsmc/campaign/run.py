@@ -1,0 +1,196 @@
+"""Running a campaign: tasks on a local process pool or on Ray, results appended as they come (an
+interrupted campaign keeps what it finished and resumes), then a summary, figures and tuned gains."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UserError
+from .batch import fly
+from .spec import PARAMS, Campaign, flight_set, trajectory_of
+
+METRICS = ("rms_error_m", "max_error_m", "settling_time_s", "control_tv_per_s", "crashed")
+GAIN_COLS = ("c1", "k1", "k2", "L", "eps_m")
+COLUMNS = (["task", "flight", "controller", "gain_point"] + list(PARAMS) + ["disturbance_phase_rad"]
+           + [f"gain_{k}" for k in GAIN_COLS] + list(METRICS))
+
+
+def run_task(c: Campaign, task: tuple) -> list[list]:
+    """One task's flights, all at once; pure given the campaign and the task (seeded by its id)."""
+    tid, controller, gp, lo, hi = task
+    params = c.draw()
+    gains = c.gain_points()[gp] if controller == "stsmc" else {}
+    fs = flight_set(params, lo, hi, gains)
+    m = fly(controller, trajectory_of(c), c.duration_s, fs, seed=c.seed * 100_003 + tid)
+    rows = []
+    for i in range(hi - lo):
+        f = lo + i
+        rows.append([tid, f, controller, gp] + [float(params[k][f]) for k in PARAMS]
+                    + [float(params["disturbance_phase_rad"][f])]
+                    + [gains.get(k, "") for k in GAIN_COLS]
+                    + [float(m[k][i]) if k != "crashed" else int(m[k][i]) for k in METRICS])
+    return rows
+
+
+def done_tasks(path: Path, c: Campaign | None = None) -> set:
+    """Tasks whose every flight is in the file (a task cut by an interruption is not done)."""
+    if not path.exists():
+        return set()
+    with path.open(newline="") as fh:
+        r = csv.reader(fh)
+        header = next(r, None)
+        if header != COLUMNS:
+            raise UserError(f"{path}: not this campaign's results (other columns); use another --out")
+        count: dict = {}
+        for row in r:
+            if len(row) == len(COLUMNS):
+                count[int(row[0])] = count.get(int(row[0]), 0) + 1
+    if c is None:
+        return set(count)
+    size = {t[0]: t[4] - t[3] for t in c.tasks()}
+    return {t for t, k in count.items() if size.get(t) == k}
+
+
+def _repair(path: Path, keep: set):
+    """Keep only whole rows of whole tasks, so appending after an interruption repeats nothing."""
+    with path.open(newline="") as fh:
+        lines = fh.read().splitlines(keepends=True)
+    good = [lines[0]] + [ln for ln in lines[1:] if ln.endswith("\n") and len(next(csv.reader([ln]))) == len(COLUMNS)
+                         and int(ln.split(",", 1)[0]) in keep]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(good))
+    tmp.replace(path)
+
+
+def run_campaign(c: Campaign, out: Path, backend: str = "local", workers: int | None = None,
+                 ray_address: str | None = None, progress=None) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "flights.csv"
+    finished = done_tasks(path, c)
+    if path.exists():
+        _repair(path, finished)
+    tasks = [t for t in c.tasks() if t[0] not in finished]
+    new = not path.exists()
+    with path.open("a", newline="") as fh:
+        w = csv.writer(fh)
+        if new:
+            w.writerow(COLUMNS)
+            fh.flush()
+
+        def write(rows):
+            w.writerows(rows)
+            fh.flush()  # results as they come: an interrupted campaign keeps them
+            if progress is not None:
+                progress(len(rows))
+
+        if not tasks:
+            return path
+        if backend == "ray":
+            _run_ray(c, tasks, write, ray_address)
+        elif (workers or os.cpu_count() or 1) == 1 or len(tasks) == 1:
+            for t in tasks:
+                write(run_task(c, t))
+        else:
+            with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
+                pending = {pool.submit(run_task, c, t) for t in tasks}
+                while pending:
+                    finished_now, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished_now:
+                        write(fut.result())
+    return path
+
+
+def _run_ray(c: Campaign, tasks: list, write, address: str | None):
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--backend ray needs Ray: pip install 'clover-stsmc[ray]'")
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(run_task)
+        ref_c = ray.put(c)
+        pending = [remote.remote(ref_c, t) for t in tasks]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for r in ready:
+                write(ray.get(r))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ----------------------------------------------------------------------------- results
+def read_results(path: Path) -> dict:
+    with Path(path).open() as fh:
+        r = csv.reader(fh)
+        header = next(r)
+        rows = [row for row in r if len(row) == len(header)]
+    cols = {h: [row[i] for row in rows] for i, h in enumerate(header)}
+    out = {}
+    for h, v in cols.items():
+        if h == "controller":
+            out[h] = np.array(v)
+        else:
+            out[h] = np.array([float(x) if x != "" else np.nan for x in v])
+    return out
+
+
+def groups(res: dict) -> dict:
+    """(controller, gain point) -> row mask."""
+    keys = sorted(set(zip(res["controller"], res["gain_point"].astype(int))))
+    return {k: (res["controller"] == k[0]) & (res["gain_point"] == k[1]) for k in keys}
+
+
+def summary(res: dict) -> list[dict]:
+    out = []
+    for (ctrl, gp), m in groups(res).items():
+        rms = res["rms_error_m"][m]
+        ok = np.isfinite(rms)
+        good = rms[ok]
+        out.append({"controller": ctrl, "gain_point": gp, "flights": int(m.sum()),
+                    "median_cm": float(np.median(good) * 100) if good.size else math.inf,
+                    "p95_cm": float(np.percentile(good, 95) * 100) if good.size else math.inf,
+                    "worst_cm": float(good.max() * 100) if good.size else math.inf,
+                    "failure_rate": float(1 - ok.mean()),
+                    "median_tv": float(np.median(res["control_tv_per_s"][m])),
+                    "gains": {k: float(res[f"gain_{k}"][m][0]) for k in GAIN_COLS
+                              if np.isfinite(res[f"gain_{k}"][m][0])}})
+    return out
+
+
+def summary_table(rows: list[dict]) -> str:
+    head = f"{'controller':<10} {'gains':<34} {'flights':>7} {'median':>8} {'p95':>8} {'worst':>8} {'fail':>6} {'TV/s':>7}"
+    lines = [head]
+    for r in rows:
+        g = ", ".join(f"{k}={v:g}" for k, v in r["gains"].items()) or "default"
+        lines.append(f"{r['controller']:<10} {g[:34]:<34} {r['flights']:>7} {r['median_cm']:>6.2f}cm {r['p95_cm']:>6.2f}cm "
+                     f"{r['worst_cm']:>6.1f}cm {r['failure_rate'] * 100:>5.1f}% {r['median_tv']:>7.1f}")
+    return "\n".join(lines)
+
+
+def tune(rows: list[dict], tv_max: float) -> dict | None:
+    """The STSMC gain point with the best p95 error among those within the chattering bound."""
+    cands = [r for r in rows if r["controller"] == "stsmc" and r["median_tv"] <= tv_max and r["failure_rate"] == 0]
+    return min(cands, key=lambda r: r["p95_cm"]) if cands else None
+
+
+def tuned_config_text(best: dict, c: Campaign) -> str:
+    g = dict(best["gains"])
+    lines = [f"# from `clover-stsmc campaign --tune {c.source}`: p95 {best['p95_cm']:.2f} cm, median "
+             f"{best['median_cm']:.2f} cm, TV {best['median_tv']:.1f}/s over {best['flights']} flights",
+             "control:"]
+    if "L" in g:
+        lines.append(f"  disturbance_rate_bound_mps3: {g.pop('L'):g}")
+    if "c1" in g:
+        lines.append(f"  c1: {g.pop('c1'):g}")
+    if g:
+        lines.append("  gains: {" + ", ".join(f"{k}: {v:g}" for k, v in g.items()) + "}")
+    return "\n".join(lines) + "\n"

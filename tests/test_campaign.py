@@ -1,0 +1,147 @@
+"""Campaigns: the batch flies N vehicles as it flies one; results are the same on one process, a
+pool, or Ray; an interrupted campaign resumes without repeating a flight; tuning writes a config."""
+
+import csv
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from clover_stsmc.campaign.batch import FlightSet, fly
+from clover_stsmc.campaign.run import COLUMNS, read_results, run_campaign, summary, tune, tuned_config_text
+from clover_stsmc.campaign.spec import load_campaign, parse_campaign
+from clover_stsmc.cli import main
+from clover_stsmc.config import load_config
+from clover_stsmc.errors import ConfigError
+from clover_stsmc.trajectories import Helix
+
+SMALL = """
+trajectory: {kind: helix, radius_m: 1.0, pitch_m: 0.1, omega_rad_s: 0.5, altitude_m: 2.0}
+duration_s: 8
+controllers: [stsmc, pid]
+flights: 12
+batch: 4
+seed: 5
+draw:
+  disturbance_scale: {uniform: [0, 1.5]}
+  gust_std_mps2: {uniform: [0, 0.3]}
+  noise_m: {uniform: [0, 0.002]}
+  latency_s: {choice: [0, 0.02, 0.04]}
+  mass_scale: {normal: [1.0, 0.05]}
+gains: {L: [1, 2]}
+"""
+
+
+@pytest.fixture()
+def small(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(SMALL)
+    return load_campaign(p)
+
+
+def rows(path):
+    with open(path) as fh:
+        r = list(csv.reader(fh))
+    assert r[0] == COLUMNS
+    return sorted(r[1:], key=lambda x: (int(x[0]), int(x[1])))
+
+
+def test_n_vehicles_fly_exactly_like_one():
+    traj = Helix((0, 0, -2.0), 1.0, 0.1, 0.5)
+    fs = FlightSet.nominal(3)
+    fs.dist_amp_mps2[:] = [[0.6, 0.4, 0.2], [0.0, 0.0, 0.0], [1.2, -0.8, 0.4]]
+    fs.mass_scale[:] = [1.0, 1.2, 0.9]
+    fs.latency_s[:] = [0.0, 0.02, 0.04]
+    together = fly("stsmc", traj, 6.0, fs)
+    for i in range(3):
+        one = FlightSet(*(getattr(fs, f)[i:i + 1] for f in ("dist_amp_mps2", "dist_omega_rad_s", "dist_phase_rad",
+                                                           "gust_std_mps2", "gust_tau_s", "noise_m", "latency_s",
+                                                           "pose_rate_hz", "mass_scale", "hover_error")))
+        alone = fly("stsmc", traj, 6.0, one)
+        assert alone["rms_error_m"][0] == pytest.approx(together["rms_error_m"][i], rel=1e-9)
+
+
+def test_stsmc_beats_pid_under_the_papers_disturbance():
+    traj = Helix((0, 0, -2.0), 1.0, 0.1, 0.5)
+    fs = FlightSet.nominal(2)
+    fs.dist_amp_mps2[:] = [0.6, 0.4, 0.2]
+    s, p = fly("stsmc", traj, 15.0, fs), fly("pid", traj, 15.0, fs)
+    assert s["rms_error_m"].max() < 0.05 and p["rms_error_m"].min() > 5 * s["rms_error_m"].max()
+
+
+def test_same_results_serial_and_pool(small, tmp_path):
+    a = run_campaign(small, tmp_path / "serial", workers=1)
+    b = run_campaign(small, tmp_path / "pool", workers=2)
+    assert rows(a) == rows(b) and len(rows(a)) == 12 * 3  # stsmc x 2 gain points + pid
+
+
+def test_same_results_on_ray(small, tmp_path):
+    pytest.importorskip("ray")
+    a = run_campaign(small, tmp_path / "local", workers=1)
+    b = run_campaign(small, tmp_path / "ray", backend="ray")
+    assert rows(a) == rows(b)
+
+
+def test_an_interrupted_campaign_resumes_without_repeating(small, tmp_path):
+    full = rows(run_campaign(small, tmp_path / "full", workers=1))
+    part = tmp_path / "part"
+    path = run_campaign(small, part, workers=1)
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[:1 + 8]) + lines[9][:20])  # two tasks done, a third cut mid-line
+    ran = []
+    run_campaign(small, part, workers=1, progress=ran.append)
+    again = rows(path)
+    keys = [(r[0], r[1]) for r in again]
+    assert len(keys) == len(set(keys)) == len(full)  # nothing twice, nothing missing
+    assert again == full and sum(ran) == len(full) - 8
+
+
+def test_tune_writes_a_config_the_node_reads(small, tmp_path):
+    res = read_results(run_campaign(small, tmp_path / "r", workers=1))
+    best = tune(summary(res), tv_max=1e9)
+    assert best is not None and best["controller"] == "stsmc"
+    (tmp_path / "tuned.yaml").write_text(tuned_config_text(best, small))
+    cfg = load_config(tmp_path / "tuned.yaml")
+    assert cfg.control.disturbance_rate_bound_mps3 == pytest.approx((best["gains"]["L"],) * 3)
+
+
+def test_cli_campaign(tmp_path, capsys):
+    p = tmp_path / "c.yaml"
+    p.write_text(SMALL.replace("flights: 12", "flights: 4"))
+    assert main(["campaign", str(p), "--quiet", "--workers", "1", "--tune"]) == 0
+    out = capsys.readouterr().out
+    assert "stsmc" in out and "pid" in out and "tuned:" in out
+    for f in ("flights.csv", "summary.txt", "error_distribution.png", "robustness_map.png", "pareto_gains.png",
+              "tuned.yaml"):
+        assert (tmp_path / "c" / f).exists(), f
+
+
+@pytest.mark.parametrize("patch,problem", [
+    ("controllers: [lqr]", "controllers"),
+    ("flights: 0", "flights"),
+    ("draw: {noise_m: {uniform: [2, 1]}}", "low <= high"),
+    ("draw: {noise_m: 5}", "must lie in"),
+    ("draw: {wind: 3}", "unknown setting"),
+    ("gains: {k1: [-1]}", "positive"),
+    ("map: [noise_m]", "two of"),
+])
+def test_campaign_file_errors(tmp_path, patch, problem):
+    key = patch.split(":")[0]
+    text = "\n".join(ln for ln in SMALL.splitlines() if not ln.startswith(key + ":") and
+                     not (key == "draw" and ln.startswith("  "))) + "\n" + patch + "\n"
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=problem):
+        load_campaign(p)
+
+
+def test_the_shipped_and_readme_campaigns_load(tmp_path):
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    c = load_campaign(root / "scripts" / "campaigns" / "clover_helix.yaml")
+    assert c.flights == 1000 and len(c.gain_points()) == 9
+    block = re.search(r"```yaml\n(.*?)```", (root / "README.md").read_text().split("## Campaigns:", 1)[1], re.S)
+    (tmp_path / "r.yaml").write_text(block.group(1))
+    assert load_campaign(tmp_path / "r.yaml").controllers == ("stsmc", "pid")
