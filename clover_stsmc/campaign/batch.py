@@ -4,8 +4,10 @@ virtual clock, no MAVLink (that path is the node's, tested on its own).
 Per flight: its own disturbance (sinusoid amplitude, rate and phase; gusts), position noise,
 pose latency and rate, mass and hover-throttle error, and optionally its own gains. The same
 controller objects and kernels the node flies one vehicle with run here over N; the observer is
-fed, as in the node, the acceleration of the vehicle's attitude (not of the setpoint), and each
-vehicle's pose is a sample-and-hold of its delayed, noisy true position.
+fed, as in the node, the acceleration of the vehicle's attitude (not of the setpoint); each
+vehicle's pose is its delayed, noisy true position at its own rate, carried to the present by the
+observer's own estimate since the capture (the node's observer corrects at the capture time and
+predicts since, to the same effect).
 """
 
 from __future__ import annotations
@@ -109,6 +111,11 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
     next_pose = np.zeros(n)
     meas = np.repeat(start[None], n, axis=0)
     obs = ObserverState.at(meas)
+    # The observer's own past estimates: a pose captured d ticks ago is carried to now by what the
+    # observer believes happened since (the node's anchor-and-predict observer does the same),
+    # and so is a held pose between frames.
+    phat = np.repeat(start[None, None, :], hist_len, axis=0).repeat(n, axis=1)
+    cap_phat = meas.copy()
     st = ctrl.init_state(meas)
     gust = np.zeros((n, 3))
     u_app = np.zeros((n, 3))
@@ -138,11 +145,14 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
         pos = v.state[:, 0:3]
         head = (head + 1) % hist_len  # a ring: hist[(head - d) % H] is the position d ticks ago
         hist[head] = pos
+        phat[head] = obs.pos_m
         # the pose: delayed, noisy, at its own rate, held in between
         due = t + dt >= next_pose
         if due.any():
-            fresh = hist[(head - delay) % hist_len, idx] + fs.noise_m[:, None] * rng.standard_normal((n, 3))
+            back = (head - delay) % hist_len
+            fresh = hist[back, idx] + fs.noise_m[:, None] * rng.standard_normal((n, 3))
             meas = np.where(due[:, None], fresh, meas)
+            cap_phat = np.where(due[:, None], phat[back, idx], cap_phat)
             next_pose = np.where(due, next_pose + period, next_pose)
         # what the vehicle accelerated with: its attitude's thrust axis
         q = v.state[:, 6:10]
@@ -150,7 +160,7 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
         re3 = np.stack([2 * (x_ * z_ + w_ * y_), 2 * (y_ * z_ - w_ * x_), 1 - 2 * (x_ * x_ + y_ * y_)], axis=1)
         u_app = -(thrust * G_MPS2 / believed)[:, None] * re3
         u_app[:, 2] += G_MPS2
-        obs = hosmo_update(obs, meas, u_app, dt, ctrl.observer_gains)
+        obs = hosmo_update(obs, meas + (obs.pos_m - cap_phat), u_app, dt, ctrl.observer_gains)
         p_ref = samples.pos_m[k]
         ref = Reference(ones * p_ref, ones * samples.vel_mps[k], ones * samples.acc_mps2[k])
         st, out = ctrl.step(replace(st, observer=obs), obs.pos_m, ref, yaw, dt)
