@@ -99,40 +99,23 @@ def test_pose_lost_beyond_the_limit_lands_through_px4(tmp_path):
                   f"{reasons[0] if reasons else 'no handover'}; landed {f.landed_disarmed()}", ok)
 
 
-def test_frame_rate_drop_to_5_fps(tmp_path):
-    f = Flight(tmp_path, [Fault("camera_fps", T_FAULT, value=5.0)], pose="aruco", camera=CameraConfig(),
-               mission=HOVER)
+CAMERA_ROWS = [  # (fault, injected, bound on the deviation from the reference, known limit?)
+    ("camera 40 -> 5 fps", [Fault("camera_fps", T_FAULT, value=5.0)], 0.30, True),
+    ("camera latency 80 ms + 0-30 ms jitter", [Fault("camera_latency", T_FAULT, value=0.08, jitter_s=0.03)],
+     0.10, False),
+    ("camera blur 1.5 px + exposure x0.5",
+     [Fault("camera_blur", T_FAULT, value=1.5), Fault("camera_exposure", T_FAULT, value=0.5)], 0.25, True),
+    ("4 markers under the vehicle occluded", [Fault("camera_occlude", T_FAULT, value=(44, 45, 54, 55))], 0.10, False),
+]
+
+
+@pytest.mark.parametrize("name,faults,bound_m,limit", CAMERA_ROWS, ids=[r[0] for r in CAMERA_ROWS])
+def test_degraded_camera_keeps_flying(tmp_path, name, faults, bound_m, limit):
+    f = Flight(tmp_path, faults, pose="aruco", camera=CameraConfig())
     dev = f.deviation(T_FAULT, T_FAULT + 4.0)
-    ok = f.res.exit_code == 0 and dev < 0.30
-    assert record("camera 40 -> 5 fps", "flight completes, holds within 30 cm (known limit)",
-                  f"exit {f.res.exit_code}, max deviation {cm(dev)}", ok)
-
-
-def test_camera_latency_and_jitter(tmp_path):
-    f = Flight(tmp_path, [Fault("camera_latency", T_FAULT, value=0.08, jitter_s=0.03)], pose="aruco",
-               camera=CameraConfig())
-    dev = f.deviation(T_FAULT, T_FAULT + 4.0)
-    ok = f.res.exit_code == 0 and dev < 0.10
-    assert record("camera latency 80 ms + 0-30 ms jitter", "flight completes, holds within 10 cm",
-                  f"exit {f.res.exit_code}, max deviation {cm(dev)}", ok)
-
-
-def test_blur_and_exposure(tmp_path):
-    f = Flight(tmp_path, [Fault("camera_blur", T_FAULT, value=1.5), Fault("camera_exposure", T_FAULT, value=0.5)],
-               pose="aruco", camera=CameraConfig())
-    dev = f.deviation(T_FAULT, T_FAULT + 4.0)
-    ok = f.res.exit_code == 0 and dev < 0.25
-    assert record("camera blur 1.5 px + exposure x0.5", "flight completes, holds within 25 cm (known limit)",
-                  f"exit {f.res.exit_code}, max deviation {cm(dev)}", ok)
-
-
-def test_occluded_markers(tmp_path):
-    f = Flight(tmp_path, [Fault("camera_occlude", T_FAULT, value=(44, 45, 54, 55))], pose="aruco",
-               camera=CameraConfig())
-    dev = f.deviation(T_FAULT, T_FAULT + 4.0)
-    ok = f.res.exit_code == 0 and dev < 0.10
-    assert record("4 markers under the vehicle occluded", "flight completes, holds within 10 cm",
-                  f"exit {f.res.exit_code}, max deviation {cm(dev)}", ok)
+    ok = f.res.exit_code == 0 and dev < bound_m
+    expected = f"flight completes, holds within {bound_m * 100:.0f} cm" + (" (known limit)" if limit else "")
+    assert record(name, expected, f"exit {f.res.exit_code}, max deviation {cm(dev)}", ok)
 
 
 def test_ghost_markers_never_move_the_pose(tmp_path):
