@@ -361,4 +361,9 @@ def make_camera_server(map_path: str, camera_info: str | None, cfg: CameraConfig
     cam = load_camera_info(camera_info) if camera_info else clover_camera(cfg.width, cfg.height)
     if (cam.width, cam.height) != (cfg.width, cfg.height):
         cam = cam.rescaled(cfg.width, cfg.height)
-    return CameraServer(SyntheticCamera(load_map(map_path), cam, cfg=cfg, seed=seed), port=port)
+    camera = SyntheticCamera(load_map(map_path), cam, cfg=cfg, seed=seed)
+    lo, hi = camera.map.bounds_m()
+    # The first frame compiles the renderer and draws the floor texture (seconds on a fresh
+    # install): pay it before serving, not in flight.
+    camera.render([(lo[1] + hi[1]) / 2, (lo[0] + hi[0]) / 2, -1.5], np.eye(3))
+    return CameraServer(camera, port=port)

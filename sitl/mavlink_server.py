@@ -137,6 +137,7 @@ class SitlServer:
         self.vision = VisionInput()
         self._truth_hist: deque = deque(maxlen=1000)  # (t, pos_ned): what EKF2 would fuse against
         self.camera = None  # a CameraServer, when the scenario has a camera
+        autopilot.warm_up()
         self.faults = None  # a FaultInjector, when the scenario has faults
         self.boot_t0 = 0.0
         self.reboots = 0

@@ -140,6 +140,7 @@ class Node:
         a = AO.applied(AO.start(0.0, z), 0.0, z)
         a = AO.measure(a, 0.01, z, ctrl.observer_gains)
         AO.estimate(a, 0.02, ctrl.observer_gains)
+        AO.estimate(a, 1.0, ctrl.observer_gains, max_correction_s=0.01, coast_dist_mps2=z)  # the coasting path
 
     def run(self) -> FlightResult:
         handlers = self._install_signals()
