@@ -189,7 +189,6 @@ def _cmd_fly(args) -> int:
             from sitl.scenario import load_scenario
             sc = load_scenario(args.sitl_scenario)
             if args.paper_disturbance:
-                from sitl.disturbances import DisturbanceConfig
                 sc = replace(sc, disturbance=replace(sc.disturbance, sinusoid_amplitude_mps2=(0.6, 0.4, 0.2)))
             result = run.lockstep(cfg, mission, log_path, controller, args.quiet, sc)
         else:

@@ -10,8 +10,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from clover_stsmc.campaign.batch import FlightSet, fly
 from clover_stsmc.campaign.run import run_campaign
 from clover_stsmc.campaign.spec import parse_campaign

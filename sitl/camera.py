@@ -295,7 +295,6 @@ class CameraServer:
         self.seq = 0
         self.sent = 0
         self.dropped = 0
-        self.paused_until = -math.inf  # fault injection: no frames while t < paused_until
         self.blackout = False  # fault injection: frames captured but never delivered
 
     def _accept(self):
@@ -322,7 +321,7 @@ class CameraServer:
             return
         for deliver_t, capture_t, img in self.camera.step(t_s, pos_ned_m, R_ned_body):
             self.seq += 1
-            if t_s < self.paused_until or self.blackout:
+            if self.blackout:
                 continue
             h, w = img.shape
             data = struct.pack(FRAME_HEADER, FRAME_MAGIC, self.seq, w, h, capture_t, t_s - capture_t) + img.tobytes()

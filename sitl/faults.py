@@ -180,12 +180,10 @@ class FaultInjector:
 
     def __init__(self, server, faults: tuple, seed: int = 0):
         self.srv, self.faults = server, tuple(faults)
-        self.rng = np.random.default_rng(seed + 7919)
         self.up = LinkImpairment(np.random.default_rng(seed + 1))  # autopilot -> node
         self.down = LinkImpairment(np.random.default_rng(seed + 2))  # node -> autopilot
         self._cam_base = server.camera.camera.cfg if server.camera is not None else None
         self._mass0 = 1.0
-        self._rebooting_until = -math.inf
         self._done_once: set = set()
         self.log: list = []  # (t, text) when a fault starts or ends
         self._was_active: set = set()

@@ -2,14 +2,11 @@
 pool, or Ray; an interrupted campaign resumes without repeating a flight; tuning writes a config."""
 
 import csv
-from dataclasses import replace
-
-import numpy as np
 import pytest
 
 from clover_stsmc.campaign.batch import FlightSet, fly
 from clover_stsmc.campaign.run import COLUMNS, read_results, run_campaign, summary, tune, tuned_config_text
-from clover_stsmc.campaign.spec import load_campaign, parse_campaign
+from clover_stsmc.campaign.spec import load_campaign
 from clover_stsmc.cli import main
 from clover_stsmc.config import load_config
 from clover_stsmc.errors import ConfigError

@@ -1,7 +1,5 @@
 """Every file a user hands us, malformed: one line naming the file, exit 2, never a traceback."""
 
-import math
-
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st

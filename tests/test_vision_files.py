@@ -1,8 +1,6 @@
 """Map and calibration files: the shipped ones, round trips, the Clover text format, every validation error."""
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -11,8 +9,7 @@ from clover_stsmc.cli import main
 from clover_stsmc.errors import ConfigError
 from clover_stsmc.vision import maps as M
 from clover_stsmc.vision.camera import (CALIBRATION_DIR, CameraInfo, Extrinsics, clover_camera, default_extrinsics,
-                                        load_camera_info, parse_camera_info, save_camera_info)
-from clover_stsmc.yamlio import parse_yaml
+                                        load_camera_info, save_camera_info)
 
 
 def test_shipped_maps_match_the_clovers():

@@ -1,7 +1,6 @@
 """The camera in the loop: frames over TCP from the simulated autopilot, the node flying on them,
 and what PX4 receives as VISION_POSITION_ESTIMATE."""
 
-import math
 from dataclasses import replace
 
 import cv2
@@ -81,7 +80,7 @@ def test_losing_the_camera_in_flight_lands_through_px4(tmp_path):
 
     def blind(srv):
         if srv.t_s > 11.0 and srv.ap.armed:
-            srv.camera.paused_until = math.inf
+            srv.camera.blackout = True
 
     res = run.lockstep(aruco_cfg(), Mission(trajectory="hover", duration_s=20.0), tmp_path / "f.csv",
                        scenario=sc, on_step=blind)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..config import ControlConfig, build_controller, observer_gains, stsmc_gains, thrust_limits
+from ..config import ControlConfig, build_controller, observer_gains, stsmc_gains
 from ..control.controller import Reference, StsmcController
 from ..control.gains import ObserverGains, StsmcGains, levant_observer_gains, super_twisting_gains
 from ..control.observer import ObserverState, hosmo_update

@@ -15,7 +15,6 @@ import math
 import signal
 import sys
 import threading
-import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -107,7 +106,6 @@ class Node:
         self.prev_meas = None
         self.resyncs = 0  # observer restarts after an innovation beyond node.resync_m
         self._hte_t = None
-        self._t_app_last = -math.inf
         self.last_sp = None
         self.errors_m: list[float] = []
         self.stats = LoopStats(1.0 / cfg.control.rate_hz)
@@ -505,12 +503,8 @@ class Node:
         thrust = float(sp.thrust[0])
         ramp = min(1.0, (now - self.t_armed) / THRUST_RAMP_S) if self.t_armed is not None else 1.0
         thrust *= ramp
-        if frozen:
-            t_app, u_app = now, zero
-        else:
-            t_app, u_app = self._achieved_acceleration(now, thrust, sp.u_applied_mps2)
-        self.anchor = AO.applied(self.anchor, max(t_app, self._t_app_last), u_app)
-        self._t_app_last = max(t_app, self._t_app_last)
+        u_app = zero if frozen else self._achieved_acceleration(now, thrust, sp.u_applied_mps2)
+        self.anchor = AO.applied(self.anchor, now, u_app)
         self._send(now, sp.q[0], thrust)
         err = float(np.linalg.norm(est.pos_m[0] - ref_s.pos_m))
         if self.state == FLY:
@@ -535,7 +529,7 @@ class Node:
         """
         tel = self.link.tel
         if now - tel.attitude_t > 0.1:
-            return now, fallback
+            return fallback
         cr, sr = math.cos(tel.roll_rad), math.sin(tel.roll_rad)
         cp, sp_ = math.cos(tel.pitch_rad), math.sin(tel.pitch_rad)
         cy, sy = math.cos(tel.yaw_rad), math.sin(tel.yaw_rad)
@@ -545,7 +539,7 @@ class Node:
         acc[2] += G_MPS2
         # Applied at now, not at the attitude's own (earlier) time: tried, it bought 15 % under
         # 30 ms of link latency and cost twice that at 5 fps and under heavy blur.
-        return now, acc[None]
+        return acc[None]
 
     def _send(self, now: float, q, thrust: float):
         self.last_sp = (tuple(float(x) for x in q), float(thrust))

@@ -67,7 +67,6 @@ class Telemetry:
 
     heartbeat_t: float = -math.inf
     rx_t: float = -math.inf  # anything from the autopilot we fly: the link is alive
-    attitude_stamp_t: float = -math.inf  # when the last ATTITUDE was true, on our clock (TIMESYNC)
     armed: bool = False
     mode: str = "UNKNOWN"
     system_status: int = 0
@@ -203,7 +202,6 @@ class Link:
                     t_att = min(now, msg.time_boot_ms * 1e-3 - self.px4_offset_s)
                 self.attitude_history.append((t_att, msg.roll, msg.pitch))
                 self.tel.attitude_t = now
-                self.tel.attitude_stamp_t = t_att
                 self.tel.roll_rad, self.tel.pitch_rad, self.tel.yaw_rad = vals
                 self.tel.boot_ms = msg.time_boot_ms
         elif kind == "LOCAL_POSITION_NED":

@@ -3,7 +3,6 @@ lockstep run on a virtual clock (node and simulator stepped together, faster tha
 
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
 import sys
@@ -50,6 +49,14 @@ def map_centre_ned(map_path: str) -> tuple:
     return float(c[0]), float(c[1])
 
 
+def signing_key(cfg: Config) -> bytes | None:
+    if not cfg.node.signing_key:
+        return None
+    from ..signing import load_key
+
+    return load_key(cfg.node.signing_key)
+
+
 def default_log_path(cfg: Config) -> Path:
     return Path(cfg.node.log_dir) / time.strftime("flight-%Y%m%d-%H%M%S.csv")
 
@@ -78,12 +85,7 @@ def fly(cfg: Config, mission: Mission, clock, log_path: Path, controller: str | 
         quiet: bool = False, truth_port: int | None = None, status_stream=None,
         camera_spec: str | None = None) -> FlightResult:
     nc = cfg.node
-    key = None
-    if nc.signing_key:
-        from ..signing import load_key
-
-        key = load_key(nc.signing_key)
-    link = Link(nc.connection, nc.system_id, nc.component_id, nc.target_system or None, signing_key=key)
+    link = Link(nc.connection, nc.system_id, nc.component_id, nc.target_system or None, signing_key=signing_key(cfg))
     pose = None
     log = None
     try:
@@ -171,14 +173,9 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     else:
         vb.state[:, 0:2] = sc.spawn_ned_m
     ap = Autopilot(vb, preflight_failure=sc.preflight_failure)
-    key = None
-    if cfg.node.signing_key:
-        from ..signing import load_key
-
-        key = load_key(cfg.node.signing_key)
     srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", node_port), Endpoint("127.0.0.1", truth_port),
                      position_noise_m=sc.position_noise_m, attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed,
-                     signing_key=key)
+                     signing_key=signing_key(cfg))
     if map_path is not None:
         from sitl.camera import make_camera_server
 

@@ -13,7 +13,6 @@ keep up.
 
 from __future__ import annotations
 
-import math
 import socket
 import struct
 import threading

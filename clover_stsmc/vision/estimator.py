@@ -131,6 +131,7 @@ class PoseEstimator:
         self._tracking: dict = {}  # window size -> detector with that one threshold window
         self.cell_m = float(np.median([m.length_m for m in marker_map.markers])) / (
             get_dictionary(marker_map.dictionary).markerSize + 2)
+        self.floor_z_m = float(np.median(marker_map.corners()[:, :, 2]))
         self.stats = Stats()
         self.last: VisionPose | None = None
         self._last_cam = None  # (rvec, tvec) of the last accepted solution, the next seed
@@ -147,7 +148,7 @@ class PoseEstimator:
         pose's height halves the detector's cost (three windows are for not knowing the scale)."""
         if not self.detector_cfg.track_window or self.last is None:
             return None
-        height = float(self.last.pos_map_m[2] - np.median(self.map.corners()[:, :, 2]))
+        height = float(self.last.pos_map_m[2] - self.floor_z_m)
         if height < 0.3:
             return None
         cell_px = self.cam.K[0, 0] * self.cell_m / height
@@ -170,7 +171,9 @@ class PoseEstimator:
 
         ``tilt_rad``: (roll, pitch) of the body in NED at t_s (from PX4), for known tilt.
         """
-        gray = image if image.ndim == 2 else __import__("cv2").cvtColor(image, 6)  # COLOR_BGR2GRAY
+        import cv2
+
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         self.cam.check_size(gray.shape[1], gray.shape[0])
         self.stats.frames += 1
         fresh = self.last is not None and 0 <= t_s - self.last.t_s <= self.cfg.seed_max_age_s
@@ -298,7 +301,6 @@ class PoseEstimator:
             elif len(obj) == 1:
                 # A single square is ambiguous in tilt: IPPE gives both solutions.
                 loc = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) * 0.5
-                marker = self.map.markers[0]
                 n, rs, ts, errs = cv2.solvePnPGeneric(self._square_local(obj[0], loc), i, K, D,
                                                       flags=cv2.SOLVEPNP_IPPE_SQUARE)
                 cands = [self._local_to_map(obj[0], r, t) for r, t in zip(rs, ts)]
@@ -398,11 +400,6 @@ class PoseEstimator:
         d = (self._reproject(obj, rvec, tvec) - img.reshape(-1, 2)) * self.cam.K[0, 0]
         return np.sum(d * d, axis=1).reshape(-1, 4)
 
-    def _rms_px(self, obj, img, rvec, tvec) -> float:
-        return float(np.sqrt(self._sq_residual_px(obj, img, rvec, tvec).mean()))
-
-    def _per_marker_error_px(self, obj, img, rvec, tvec) -> np.ndarray:
-        return np.sqrt(self._sq_residual_px(obj, img, rvec, tvec).mean(axis=1))
 
     def _vehicle_pose(self, rvec, tvec, t_s, n, ids, err_px, known, obj, img) -> VisionPose:
         R_mb, p_map = self._body_from_camera(rvec, tvec)

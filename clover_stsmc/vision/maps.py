@@ -250,7 +250,7 @@ def _num(v: float) -> str:
 
 
 def to_yaml_text(m: MarkerMap) -> str:
-    out = [f"# ArUco map for clover-stsmc: map frame x right, y top, z up; metres, radians",
+    out = ["# ArUco map for clover-stsmc: map frame x right, y top, z up; metres, radians",
            f"dictionary: {m.dictionary}", "markers:"]
     for mk in m.markers:
         s = f"  - {{id: {mk.id}, length_m: {_num(mk.length_m)}, xyz_m: [{', '.join(_num(v) for v in mk.xyz_m)}]"
