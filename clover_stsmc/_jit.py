@@ -14,6 +14,11 @@ try:
     def njit(*args, **kwargs):
         kwargs.setdefault("cache", True)
         kwargs.setdefault("nogil", True)
+        # A division by zero gives inf/nan (and the callers' finiteness checks catch it) instead
+        # of a Python exception: the check per division was 10 % of the physics' time. Fused
+        # multiply-adds and reciprocals are allowed; nothing assumes values are finite.
+        kwargs.setdefault("error_model", "numpy")
+        kwargs.setdefault("fastmath", {"contract", "arcp", "nsz"})
         if args and callable(args[0]):
             return _numba_njit(**kwargs)(args[0])
         return _numba_njit(*args, **kwargs)

@@ -12,5 +12,8 @@ class UserError(Exception):
 class ConfigError(UserError):
     def __init__(self, source: str, field: str, problem: str, line: int | None = None):
         where = f"{source}:{line}" if line is not None else source
-        super().__init__(f"{where}: {field}: {problem}")
+        # A key is the user's text: a newline or a control character in it must not break the
+        # one-line message.
+        shown = field if field.isprintable() else repr(field)
+        super().__init__(f"{where}: {shown}: {problem}")
         self.source, self.field, self.problem, self.line = source, field, problem, line

@@ -44,6 +44,11 @@ class Disturbances:
         self.wind = self._wind.copy()
         self.acc = np.zeros((n, 3))
 
+    @property
+    def varies(self) -> bool:
+        """Whether wind or acceleration change with time (else advance() is a no-op)."""
+        return self.cfg.gust_std_mps > 0 or self._has_sin
+
     def advance(self, t_s: float, dt_s: float):
         """Update `wind` and `acc` for the step starting at t_s."""
         c = self.cfg

@@ -43,100 +43,120 @@ def initial_state(n: int = 1, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -
 
 
 @njit
-def _derivs(x, thrust_n, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, out):
-    """Time derivative of x = (pos, vel, q, w) (13 values) into out; scalars in, no views."""
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    w0, w1, w2 = x[10], x[11], x[12]
+def _derivs(vx, vy, vz, qw, qx, qy, qz, w0, w1, w2,
+            thrust_mps2, tq0, tq1, tq2, ixx, iyy, izz, inv_ixx, inv_iyy, inv_izz, clin, cquad,
+            wx, wy, wz, ax, ay, az):
+    """Time derivative of (pos, vel, q, w), 13 scalars out. Forces per unit mass: drag terms are
+    given already divided by m, so there is no division in here (this runs 4x per RK4 step)."""
     # Body z axis in NED: third column of R(q).
     bzx = 2.0 * (qx * qz + qw * qy)
     bzy = 2.0 * (qy * qz - qw * qx)
     bzz = 1.0 - 2.0 * (qx * qx + qy * qy)
-    rx, ry, rz = x[3] - wx, x[4] - wy, x[5] - wz
+    rx, ry, rz = vx - wx, vy - wy, vz - wz
     cd = clin + cquad * math.sqrt(rx * rx + ry * ry + rz * rz)
-    out[0], out[1], out[2] = x[3], x[4], x[5]
-    out[3] = (-thrust_n * bzx - cd * rx) / m + ax
-    out[4] = (-thrust_n * bzy - cd * ry) / m + ay
-    out[5] = (-thrust_n * bzz - cd * rz) / m + az + G_MPS2
-    # q' = 0.5 q (x) (0, w)
-    out[6] = 0.5 * (-qx * w0 - qy * w1 - qz * w2)
-    out[7] = 0.5 * (qw * w0 + qy * w2 - qz * w1)
-    out[8] = 0.5 * (qw * w1 - qx * w2 + qz * w0)
-    out[9] = 0.5 * (qw * w2 + qx * w1 - qy * w0)
-    out[10] = (tq0 - (izz - iyy) * w1 * w2) / ixx
-    out[11] = (tq1 - (ixx - izz) * w0 * w2) / iyy
-    out[12] = (tq2 - (iyy - ixx) * w0 * w1) / izz
+    return (vx, vy, vz,
+            -thrust_mps2 * bzx - cd * rx + ax,
+            -thrust_mps2 * bzy - cd * ry + ay,
+            -thrust_mps2 * bzz - cd * rz + az + G_MPS2,
+            # q' = 0.5 q (x) (0, w)
+            0.5 * (-qx * w0 - qy * w1 - qz * w2),
+            0.5 * (qw * w0 + qy * w2 - qz * w1),
+            0.5 * (qw * w1 - qx * w2 + qz * w0),
+            0.5 * (qw * w2 + qx * w1 - qy * w0),
+            (tq0 - (izz - iyy) * w1 * w2) * inv_ixx,
+            (tq1 - (ixx - izz) * w0 * w2) * inv_iyy,
+            (tq2 - (iyy - ixx) * w0 * w1) * inv_izz)
+
+
+@njit(inline="always")
+def dynamics_row(state, motor_cmd, params, wind, ext_acc, i, dt):
+    """Advance vehicle i by dt in place (the arrays as in step_dynamics). The state stays in
+    registers through the RK4 stages. Whole arrays and an index, not row views: a view per call
+    costs more than the arithmetic here (reference counting)."""
+    m = params[i, P_MASS]
+    ixx, iyy, izz = params[i, P_IXX], params[i, P_IYY], params[i, P_IZZ]
+    inv_m = 1.0 / m
+    clin, cquad = params[i, P_CLIN] * inv_m, params[i, P_CQUAD] * inv_m
+    tmax, km = params[i, P_TMAX], params[i, P_KM]
+    wx, wy, wz = wind[i, 0], wind[i, 1], wind[i, 2]
+    ax, ay, az = ext_acc[i, 0], ext_acc[i, 1], ext_acc[i, 2]
+    # Motor lag, exact for a held command; then the curve.
+    a = math.exp(-dt / params[i, P_TAU])
+    fac = params[i, P_FAC]
+    d = params[i, P_ARM] * 0.7071067811865476
+    thrust = 0.0
+    tq0 = 0.0
+    tq1 = 0.0
+    tq2 = 0.0
+    for r in range(4):
+        c = min(1.0, max(0.0, motor_cmd[i, r]))
+        f = c + (state[i, 13 + r] - c) * a
+        state[i, 13 + r] = f
+        t_r = tmax * (fac * f * f + (1.0 - fac) * f)
+        thrust += t_r
+        tq0 += -ROTOR_Y[r] * d * t_r
+        tq1 += ROTOR_X[r] * d * t_r
+        tq2 += ROTOR_YAW[r] * km * t_r
+    th = thrust * inv_m
+    ii, ij, ik = 1.0 / ixx, 1.0 / iyy, 1.0 / izz
+    x0, x1, x2, x3, x4, x5 = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5]
+    x6, x7, x8, x9 = state[i, 6], state[i, 7], state[i, 8], state[i, 9]
+    x10, x11, x12 = state[i, 10], state[i, 11], state[i, 12]
+    k1 = _derivs(x3, x4, x5, x6, x7, x8, x9, x10, x11, x12,
+                 th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
+    h = 0.5 * dt
+    k2 = _derivs(x3 + h * k1[3], x4 + h * k1[4], x5 + h * k1[5], x6 + h * k1[6], x7 + h * k1[7],
+                 x8 + h * k1[8], x9 + h * k1[9], x10 + h * k1[10], x11 + h * k1[11], x12 + h * k1[12],
+                 th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
+    k3 = _derivs(x3 + h * k2[3], x4 + h * k2[4], x5 + h * k2[5], x6 + h * k2[6], x7 + h * k2[7],
+                 x8 + h * k2[8], x9 + h * k2[9], x10 + h * k2[10], x11 + h * k2[11], x12 + h * k2[12],
+                 th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
+    k4 = _derivs(x3 + dt * k3[3], x4 + dt * k3[4], x5 + dt * k3[5], x6 + dt * k3[6], x7 + dt * k3[7],
+                 x8 + dt * k3[8], x9 + dt * k3[9], x10 + dt * k3[10], x11 + dt * k3[11], x12 + dt * k3[12],
+                 th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
+    c = dt / 6.0
+    x0 += c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+    x1 += c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+    x2 += c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+    x3 += c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+    x4 += c * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+    x5 += c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+    x6 += c * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+    x7 += c * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+    x8 += c * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+    x9 += c * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+    x10 += c * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
+    x11 += c * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
+    x12 += c * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
+    nq = 1.0 / math.sqrt(x6 * x6 + x7 * x7 + x8 * x8 + x9 * x9)
+    x6 *= nq
+    x7 *= nq
+    x8 *= nq
+    x9 *= nq
+    # The floor (z = 0 in NED, z down): the legs hold the vehicle up.
+    if x2 >= 0.0:
+        x2 = 0.0
+        lift = thrust * (1.0 - 2.0 * (x7 * x7 + x8 * x8))
+        if x5 > 0.0:
+            x5 = 0.0
+        if lift < m * (G_MPS2 + az):
+            # Resting: no sliding, no tipping; keep the heading.
+            yaw = math.atan2(2.0 * (x6 * x9 + x7 * x8), 1.0 - 2.0 * (x8 * x8 + x9 * x9))
+            x3 = x4 = x5 = 0.0
+            x6 = math.cos(0.5 * yaw)
+            x7 = x8 = 0.0
+            x9 = math.sin(0.5 * yaw)
+            x10 = x11 = x12 = 0.0
+    state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5] = x0, x1, x2, x3, x4, x5
+    state[i, 6], state[i, 7], state[i, 8], state[i, 9] = x6, x7, x8, x9
+    state[i, 10], state[i, 11], state[i, 12] = x10, x11, x12
 
 
 @njit
 def step_dynamics(state, motor_cmd, params, wind, ext_acc, dt):
     """Advance every vehicle by dt in place. motor_cmd (N, 4) in [0, 1]; params (N, 11)."""
-    k1 = np.empty(13)
-    k2 = np.empty(13)
-    k3 = np.empty(13)
-    k4 = np.empty(13)
-    x = np.empty(13)
-    y = np.empty(13)
     for i in range(state.shape[0]):
-        m, ixx, iyy, izz = params[i, P_MASS], params[i, P_IXX], params[i, P_IYY], params[i, P_IZZ]
-        clin, cquad, tmax, km = params[i, P_CLIN], params[i, P_CQUAD], params[i, P_TMAX], params[i, P_KM]
-        wx, wy, wz = wind[i, 0], wind[i, 1], wind[i, 2]
-        ax, ay, az = ext_acc[i, 0], ext_acc[i, 1], ext_acc[i, 2]
-        # Motor lag, exact for a held command; then the curve.
-        a = math.exp(-dt / params[i, P_TAU])
-        fac = params[i, P_FAC]
-        d = params[i, P_ARM] * 0.7071067811865476
-        thrust = 0.0
-        tq0 = 0.0
-        tq1 = 0.0
-        tq2 = 0.0
-        for r in range(4):
-            c = min(1.0, max(0.0, motor_cmd[i, r]))
-            f = c + (state[i, 13 + r] - c) * a
-            state[i, 13 + r] = f
-            t_r = tmax * (fac * f * f + (1.0 - fac) * f)
-            thrust += t_r
-            tq0 += -ROTOR_Y[r] * d * t_r
-            tq1 += ROTOR_X[r] * d * t_r
-            tq2 += ROTOR_YAW[r] * km * t_r
-        for j in range(13):
-            x[j] = state[i, j]
-        _derivs(x, thrust, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, k1)
-        for j in range(13):
-            y[j] = x[j] + 0.5 * dt * k1[j]
-        _derivs(y, thrust, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, k2)
-        for j in range(13):
-            y[j] = x[j] + 0.5 * dt * k2[j]
-        _derivs(y, thrust, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, k3)
-        for j in range(13):
-            y[j] = x[j] + dt * k3[j]
-        _derivs(y, thrust, tq0, tq1, tq2, m, ixx, iyy, izz, clin, cquad, wx, wy, wz, ax, ay, az, k4)
-        for j in range(13):
-            x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        nq = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
-        for j in range(6, 10):
-            x[j] /= nq
-        # The floor (z = 0 in NED, z down): the legs hold the vehicle up.
-        if x[2] >= 0.0:
-            x[2] = 0.0
-            qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-            lift = thrust * (1.0 - 2.0 * (qx * qx + qy * qy))
-            if x[5] > 0.0:
-                x[5] = 0.0
-            if lift < m * (G_MPS2 + az):
-                # Resting: no sliding, no tipping; keep the heading.
-                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                x[3] = 0.0
-                x[4] = 0.0
-                x[5] = 0.0
-                x[6] = math.cos(0.5 * yaw)
-                x[7] = 0.0
-                x[8] = 0.0
-                x[9] = math.sin(0.5 * yaw)
-                x[10] = 0.0
-                x[11] = 0.0
-                x[12] = 0.0
-        for j in range(13):
-            state[i, j] = x[j]
+        dynamics_row(state, motor_cmd, params, wind, ext_acc, i, dt)
 
 
 @njit

@@ -77,7 +77,8 @@ def attitude_rate_setpoint(qw, qx, qy, qz, dw, dx, dy, dz, g):
     if nr < 1e-9:  # opposite axes: any perpendicular axis will do
         rw, rx, ry, rz = 0.0, 1.0, 0.0, 0.0
     else:
-        rw, rx, ry, rz = rw / nr, rx / nr, ry / nr, rz / nr
+        inv = 1.0 / nr
+        rw, rx, ry, rz = rw * inv, rx * inv, ry * inv, rz * inv
     aw, ax, ay, az = quat_mul(rw, rx, ry, rz, qw, qx, qy, qz)
     if abs(ax) > 1.0 - 1e-5 or abs(ay) > 1.0 - 1e-5:
         fw, fx, fy, fz = dw, dx, dy, dz
@@ -86,10 +87,10 @@ def attitude_rate_setpoint(qw, qx, qy, qz, dw, dx, dy, dz, g):
         mw, mx, my, mz = quat_mul(aw, -ax, -ay, -az, dw, dx, dy, dz)
         if mw < 0.0:
             mw, mx, my, mz = -mw, -mx, -my, -mz
-        mw = min(1.0, max(-1.0, mw))
-        mz = min(1.0, max(-1.0, mz))
-        yw = g[G_YAW_WEIGHT]
-        fw, fx, fy, fz = quat_mul(aw, ax, ay, az, math.cos(yw * math.acos(mw)), 0.0, 0.0, math.sin(yw * math.asin(mz)))
+        # PX4 scales the yaw angle as cos(w acos(mw)), sin(w asin(mz)); for the unit pure-yaw
+        # quaternion with mw >= 0 both angles are atan2(mz, mw), one call instead of two.
+        half = math.atan2(mz, mw) * g[G_YAW_WEIGHT]
+        fw, fx, fy, fz = quat_mul(aw, ax, ay, az, math.cos(half), 0.0, 0.0, math.sin(half))
     ew, ex, ey, ez = quat_mul(qw, -qx, -qy, -qz, fw, fx, fy, fz)
     if ew < 0.0:
         ex, ey, ez = -ex, -ey, -ez
@@ -97,6 +98,55 @@ def attitude_rate_setpoint(qw, qx, qy, qz, dw, dx, dy, dz, g):
     r1 = min(g[G_PR_MAX], max(-g[G_PR_MAX], 2.0 * ey * g[G_PITCH_P]))
     r2 = min(g[G_YR_MAX], max(-g[G_YR_MAX], 2.0 * ez * g[G_YAW_P] * 1.0))
     return r0, r1, r2
+
+
+@njit(inline="always")
+def inner_loop_row(state, q_sp, thrust_sp, rate_sp_in, use_rates, armed, ctrl, g, dt, motor_out, rate_sp_out, i):
+    """Attitude + rate control and mixing for vehicle i (the arrays as in inner_loop)."""
+    if armed[i] == 0.0:
+        for r in range(4):
+            motor_out[i, r] = 0.0
+        for j in range(6):
+            ctrl[i, j] = 0.0
+        rate_sp_out[i, 0] = 0.0
+        rate_sp_out[i, 1] = 0.0
+        rate_sp_out[i, 2] = 0.0
+        return
+    s = state[i]
+    w0, w1, w2 = s[10], s[11], s[12]
+    if use_rates[i] != 0.0:
+        r0, r1, r2 = rate_sp_in[i, 0], rate_sp_in[i, 1], rate_sp_in[i, 2]
+    else:
+        r0, r1, r2 = attitude_rate_setpoint(s[6], s[7], s[8], s[9],
+                                            q_sp[i, 0], q_sp[i, 1], q_sp[i, 2], q_sp[i, 3], g)
+    rate_sp_out[i, 0], rate_sp_out[i, 1], rate_sp_out[i, 2] = r0, r1, r2
+    e0, e1, e2 = r0 - w0, r1 - w1, r2 - w2
+    d0 = (w0 - ctrl[i, 3]) / dt
+    d1 = (w1 - ctrl[i, 4]) / dt
+    d2 = (w2 - ctrl[i, 5]) / dt
+    tr = g[G_RR_P] * e0 + ctrl[i, 0] - g[G_RR_D] * d0
+    tp = g[G_PR_P] * e1 + ctrl[i, 1] - g[G_PR_D] * d1
+    ty = g[G_YR_P] * e2 + ctrl[i, 2] - g[G_YR_D] * d2
+    lim = g[G_INT_LIM]
+    ctrl[i, 0] = min(lim, max(-lim, ctrl[i, 0] + g[G_RR_I] * e0 * dt))
+    ctrl[i, 1] = min(lim, max(-lim, ctrl[i, 1] + g[G_PR_I] * e1 * dt))
+    ctrl[i, 2] = min(lim, max(-lim, ctrl[i, 2] + g[G_YR_I] * e2 * dt))
+    ctrl[i, 3], ctrl[i, 4], ctrl[i, 5] = w0, w1, w2
+    # Mixer: roll/pitch first; shift the collective to fit, then yaw gets what is left.
+    t = min(1.0, max(0.0, thrust_sp[i]))
+    lo, hi = 1.0, 0.0
+    for r in range(4):
+        v = -ROTOR_Y[r] * 0.5 * tr + ROTOR_X[r] * 0.5 * tp
+        motor_out[i, r] = v
+        lo = min(lo, v)
+        hi = max(hi, v)
+    shift = 0.0
+    if t + hi > 1.0:
+        shift = 1.0 - (t + hi)
+    if t + lo + shift < 0.0:
+        shift = -(t + lo)
+    for r in range(4):
+        motor_out[i, r] = min(1.0, max(0.0, motor_out[i, r] + t + shift + ROTOR_YAW[r] * 0.5 * ty))
 
 
 @njit
@@ -107,46 +157,4 @@ def inner_loop(state, q_sp, thrust_sp, rate_sp_in, use_rates, armed, ctrl, g, dt
     use_rates[i] != 0 takes rate_sp_in[i] directly (rate setpoints), else the attitude loop.
     """
     for i in range(state.shape[0]):
-        if armed[i] == 0.0:
-            for r in range(4):
-                motor_out[i, r] = 0.0
-            for j in range(6):
-                ctrl[i, j] = 0.0
-            rate_sp_out[i, 0] = 0.0
-            rate_sp_out[i, 1] = 0.0
-            rate_sp_out[i, 2] = 0.0
-            continue
-        s = state[i]
-        if use_rates[i] != 0.0:
-            r0, r1, r2 = rate_sp_in[i, 0], rate_sp_in[i, 1], rate_sp_in[i, 2]
-        else:
-            r0, r1, r2 = attitude_rate_setpoint(s[6], s[7], s[8], s[9],
-                                                q_sp[i, 0], q_sp[i, 1], q_sp[i, 2], q_sp[i, 3], g)
-        rate_sp_out[i, 0], rate_sp_out[i, 1], rate_sp_out[i, 2] = r0, r1, r2
-        e0, e1, e2 = r0 - s[10], r1 - s[11], r2 - s[12]
-        d0 = (s[10] - ctrl[i, 3]) / dt
-        d1 = (s[11] - ctrl[i, 4]) / dt
-        d2 = (s[12] - ctrl[i, 5]) / dt
-        tr = g[G_RR_P] * e0 + ctrl[i, 0] - g[G_RR_D] * d0
-        tp = g[G_PR_P] * e1 + ctrl[i, 1] - g[G_PR_D] * d1
-        ty = g[G_YR_P] * e2 + ctrl[i, 2] - g[G_YR_D] * d2
-        lim = g[G_INT_LIM]
-        ctrl[i, 0] = min(lim, max(-lim, ctrl[i, 0] + g[G_RR_I] * e0 * dt))
-        ctrl[i, 1] = min(lim, max(-lim, ctrl[i, 1] + g[G_PR_I] * e1 * dt))
-        ctrl[i, 2] = min(lim, max(-lim, ctrl[i, 2] + g[G_YR_I] * e2 * dt))
-        ctrl[i, 3], ctrl[i, 4], ctrl[i, 5] = s[10], s[11], s[12]
-        # Mixer: roll/pitch first; shift the collective to fit, then yaw gets what is left.
-        t = min(1.0, max(0.0, thrust_sp[i]))
-        lo, hi = 1.0, 0.0
-        for r in range(4):
-            v = -ROTOR_Y[r] * 0.5 * tr + ROTOR_X[r] * 0.5 * tp
-            motor_out[i, r] = v
-            lo = min(lo, v)
-            hi = max(hi, v)
-        shift = 0.0
-        if t + hi > 1.0:
-            shift = 1.0 - (t + hi)
-        if t + lo + shift < 0.0:
-            shift = -(t + lo)
-        for r in range(4):
-            motor_out[i, r] = min(1.0, max(0.0, motor_out[i, r] + t + shift + ROTOR_YAW[r] * 0.5 * ty))
+        inner_loop_row(state, q_sp, thrust_sp, rate_sp_in, use_rates, armed, ctrl, g, dt, motor_out, rate_sp_out, i)

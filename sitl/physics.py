@@ -8,12 +8,33 @@ from __future__ import annotations
 
 import numpy as np
 
+from clover_stsmc._jit import njit
 from clover_stsmc.geometry import quat_to_euler
 
 from .disturbances import DisturbanceConfig, Disturbances
-from .dynamics import initial_state, step_dynamics
-from .inner_loop import InnerLoopGains, inner_loop
+from .dynamics import dynamics_row, initial_state
+from .inner_loop import InnerLoopGains, inner_loop_row
 from .vehicle import Airframe
+
+
+@njit
+def advance(state, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, params, rotor_gain, wind, ext_acc,
+            dt, steps, motor, rate_sp_out, accel_out):
+    """`steps` steps of inner loop + motors + 6-DOF for every vehicle, setpoints and disturbance held.
+
+    Vehicle by vehicle, all its steps at once: its state stays in cache, and there is one call
+    per controller tick, not one per physics step. accel_out gets the last step's mean acceleration.
+    """
+    for i in range(state.shape[0]):
+        for _ in range(steps):
+            v0, v1, v2 = state[i, 3], state[i, 4], state[i, 5]
+            inner_loop_row(state, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, dt, motor, rate_sp_out, i)
+            for r in range(4):
+                motor[i, r] *= rotor_gain[i, r]
+            dynamics_row(state, motor, params, wind, ext_acc, i, dt)
+            accel_out[i, 0] = (state[i, 3] - v0) / dt
+            accel_out[i, 1] = (state[i, 4] - v1) / dt
+            accel_out[i, 2] = (state[i, 5] - v2) / dt
 
 
 class VehicleBatch:
@@ -48,17 +69,19 @@ class VehicleBatch:
         self.params[i] = self.airframe.packed(scale)
 
     def step(self, steps: int = 1):
+        if steps <= 0:
+            return
         dt = self.dt_s
-        for _ in range(steps):
-            v0 = self.state[:, 3:6].copy()
+        # A disturbance that changes from step to step (gusts, the sinusoid) is drawn step by step;
+        # a steady one lets every vehicle take all its steps in one call.
+        chunk = 1 if self.disturbances.varies else steps
+        for _ in range(0, steps, chunk):
             self.disturbances.advance(self.t_s, dt)
-            inner_loop(self.state, self.q_sp, self.thrust_sp, self.rates_sp, self.use_rates, self.armed,
-                       self.ctrl, self.gains, dt, self.motor, self.rate_sp_out)
-            self.motor *= self.rotor_gain
             np.add(self.disturbances.acc, self.extra_acc, out=self._acc)
-            step_dynamics(self.state, self.motor, self.params, self.disturbances.wind, self._acc, dt)
-            self.accel_ned = (self.state[:, 3:6] - v0) / dt
-            self.t_s += dt
+            advance(self.state, self.q_sp, self.thrust_sp, self.rates_sp, self.use_rates, self.armed, self.ctrl,
+                    self.gains, self.params, self.rotor_gain, self.disturbances.wind, self._acc, dt, chunk,
+                    self.motor, self.rate_sp_out, self.accel_ned)
+            self.t_s += dt * chunk
 
     # Views, for readers.
     @property

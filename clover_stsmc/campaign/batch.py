@@ -20,8 +20,9 @@ import numpy as np
 from ..config import ControlConfig, build_controller, observer_gains, stsmc_gains
 from ..control.controller import Reference, StsmcController
 from ..control.gains import ObserverGains, StsmcGains, levant_observer_gains, super_twisting_gains
-from ..control.observer import ObserverState, hosmo_update
-from ..geometry import G_MPS2
+from .._jit import njit
+from ..control.observer import hosmo_axis_step
+from ..geometry import G_MPS2, quat_body_z
 from ..trajectories import Trajectory
 
 METRIC_FROM_S = 5.0  # metrics over the flight after the start-up transient
@@ -82,6 +83,75 @@ def _controller(cfg: ControlConfig, name: str, fs: FlightSet, hover_believed: np
     return type(ctrl)(og, ctrl.gains, ctrl.limits)
 
 
+@njit
+def _sense(k, dt, gust, gust_a, gust_b, normals, dist_amp, dist_omega, dist_phase, extra_acc):
+    """The world's disturbance for tick k: the sinusoid plus Ornstein-Uhlenbeck gusts."""
+    t = k * dt
+    for i in range(gust.shape[0]):
+        s = math.sin(dist_omega[i] * t + dist_phase[i])
+        for j in range(3):
+            gust[i, j] = gust[i, j] * gust_a[i] + gust_b[i] * normals[i, j]
+            extra_acc[i, j] = dist_amp[i, j] * s + gust[i, j]
+
+
+@njit
+def _observe(k, dt, head, state, hist, phat, delay, next_pose, period, noise_m, normals, meas, cap_phat,
+             thrust, believed, obs_pos, obs_vel, obs_dist, l1, l2, l3, eps, dmax):
+    """After the physics of tick k: record the truth and the observer's estimate, take the poses
+    that are due (delayed, noisy, held in between), and step the observer on the pose carried to
+    now and on the acceleration of the vehicle's attitude. head is the ring's newest slot."""
+    t_next = (k + 1) * dt
+    hl = hist.shape[0]
+    for i in range(state.shape[0]):
+        for j in range(3):
+            hist[head, i, j] = state[i, j]
+            phat[head, i, j] = obs_pos[i, j]
+        if t_next >= next_pose[i]:
+            back = (head - delay[i]) % hl
+            for j in range(3):
+                meas[i, j] = hist[back, i, j] + noise_m[i] * normals[i, j]
+                cap_phat[i, j] = phat[back, i, j]
+            next_pose[i] += period[i]
+        # what the vehicle accelerated with: its attitude's thrust axis
+        qw, qx, qy, qz = state[i, 6], state[i, 7], state[i, 8], state[i, 9]
+        bz0, bz1, bz2 = quat_body_z(qw, qx, qy, qz)
+        a = thrust[i] * G_MPS2 / believed[i]
+        u0, u1, u2 = -a * bz0, -a * bz1, G_MPS2 - a * bz2
+        for j in range(3):
+            u = u0 if j == 0 else (u1 if j == 1 else u2)
+            y = meas[i, j] + (obs_pos[i, j] - cap_phat[i, j])
+            obs_pos[i, j], obs_vel[i, j], obs_dist[i, j] = hosmo_axis_step(
+                obs_pos[i, j], obs_vel[i, j], obs_dist[i, j], y, u, dt,
+                l1[i, j], l2[i, j], l3[i, j], eps[i, j], dmax[i, j])
+
+
+@njit
+def _score(k, dt, scored, state, p_ref, u_cmd, last_u, sp_q, sp_thrust, q_sp, thrust_sp, thrust,
+           err_sq, err_max, tv, settle, crashed, crash_m, settled_m):
+    """Hand the setpoints to the vehicles and score tick k (from `scored` on)."""
+    t_next = (k + 1) * dt
+    for i in range(state.shape[0]):
+        for j in range(4):
+            q_sp[i, j] = sp_q[i, j]
+        thrust[i] = sp_thrust[i]
+        thrust_sp[i] = sp_thrust[i]
+        ex, ey, ez = state[i, 0] - p_ref[0], state[i, 1] - p_ref[1], state[i, 2] - p_ref[2]
+        e = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if not math.isfinite(e) or e > crash_m or state[i, 2] > -0.02:
+            crashed[i] = True
+        if scored:
+            if not crashed[i]:
+                err_sq[i] += e * e
+            err_max[i] = max(err_max[i], e if math.isfinite(e) else math.inf)
+            if k > 0:
+                for j in range(3):
+                    tv[i] += abs(u_cmd[i, j] - last_u[i, j])
+        for j in range(3):
+            last_u[i, j] = u_cmd[i, j]
+        if e > settled_m:
+            settle[i] = t_next
+
+
 def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg: ControlConfig = ControlConfig(),
         physics_hz: float = 250.0, seed: int = 0, airframe=None) -> dict:
     """Fly N flights; returns per-flight metrics as arrays (N,)."""
@@ -97,6 +167,7 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
     # thrust curve gives m g. The controller only knows its (possibly wrong) belief of it.
     believed = np.clip(true_hover * (1.0 + fs.hover_error), 0.05, 0.95)
     ctrl = _controller(cfg, controller, fs, believed)
+    og = ctrl.observer_gains
     start = traj.sample(0.0).pos_m
     v.state[:, 0:3] = start
     v.state[:, 13:17] = true_hover[:, None]  # motors spinning at hover: the flight starts airborne
@@ -106,81 +177,55 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
     ticks = int(round(duration_s / dt))
     hist_len = int(math.ceil(0.5 / dt)) + 2
     hist = np.repeat(start[None, None, :], hist_len, axis=0).repeat(n, axis=1)  # (H, N, 3) true positions
-    delay = np.clip(np.rint(fs.latency_s / dt).astype(int), 0, hist_len - 1)
-    period = 1.0 / fs.pose_rate_hz
-    next_pose = np.zeros(n)
-    meas = np.repeat(start[None], n, axis=0)
-    obs = ObserverState.at(meas)
     # The observer's own past estimates: a pose captured d ticks ago is carried to now by what the
     # observer believes happened since (the node's anchor-and-predict observer does the same),
     # and so is a held pose between frames.
-    phat = np.repeat(start[None, None, :], hist_len, axis=0).repeat(n, axis=1)
+    phat = hist.copy()
+    delay = np.clip(np.rint(fs.latency_s / dt).astype(np.int64), 0, hist_len - 1)
+    period = 1.0 / fs.pose_rate_hz
+    next_pose = np.zeros(n)
+    meas = np.repeat(start[None], n, axis=0)
     cap_phat = meas.copy()
     st = ctrl.init_state(meas)
+    obs = st.observer
     gust = np.zeros((n, 3))
-    u_app = np.zeros((n, 3))
+    gust_a = np.exp(-dt / fs.gust_tau_s)
+    gust_b = fs.gust_std_mps2 * np.sqrt(1 - gust_a ** 2)
+    dist_amp = np.ascontiguousarray(fs.dist_amp_mps2, dtype=float)
     thrust = true_hover.copy()
-    err_sq = np.zeros(n)
-    err_max = np.zeros(n)
-    tv = np.zeros(n)
-    last_out = None
-    settle = np.zeros(n)
+    err_sq, err_max, tv, settle = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    last_u = np.zeros((n, 3))
     crashed = np.zeros(n, dtype=bool)
-    counted = 0
     yaw = np.zeros(n)
-    t_phys = 0.0
-    idx = np.arange(n)
-    head = 0
     samples = traj.sample(np.arange(1, ticks + 1) * dt)  # the whole reference at once
-    ones = np.ones((n, 1))
+    ref_pos, ref_vel, ref_acc = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    ref = Reference(ref_pos, ref_vel, ref_acc)
+    first_scored = int(math.ceil(METRIC_FROM_S / dt - 1e-9)) - 1  # the first tick ending at or after it
+    head = 0
+    physics_steps = 0
+    calm = np.zeros((n, 3))  # no flight has gusts: no draws for them
+    gusty = bool(np.any(gust_b > 0))
     for k in range(ticks):
-        t = k * dt
-        # the world: disturbance for this tick, then physics up to t + dt
-        a_gust = np.exp(-dt / fs.gust_tau_s)[:, None]
-        gust = gust * a_gust + fs.gust_std_mps2[:, None] * np.sqrt(1 - a_gust ** 2) * rng.standard_normal((n, 3))
-        v.extra_acc[:] = fs.dist_amp_mps2 * np.sin(fs.dist_omega_rad_s * t + fs.dist_phase_rad)[:, None] + gust
-        while t_phys < t + dt - 1e-12:
-            v.step(1)
-            t_phys += v.dt_s
-        pos = v.state[:, 0:3]
+        _sense(k, dt, gust, gust_a, gust_b, rng.standard_normal((n, 3)) if gusty else calm, dist_amp,
+               fs.dist_omega_rad_s, fs.dist_phase_rad, v.extra_acc)
+        # physics up to t + dt: as many steps of the vehicle's own rate as fit
+        due = int(math.ceil((k + 1) * dt / v.dt_s - 1e-9))
+        v.step(due - physics_steps)
+        physics_steps = due
         head = (head + 1) % hist_len  # a ring: hist[(head - d) % H] is the position d ticks ago
-        hist[head] = pos
-        phat[head] = obs.pos_m
-        # the pose: delayed, noisy, at its own rate, held in between
-        due = t + dt >= next_pose
-        if due.any():
-            back = (head - delay) % hist_len
-            fresh = hist[back, idx] + fs.noise_m[:, None] * rng.standard_normal((n, 3))
-            meas = np.where(due[:, None], fresh, meas)
-            cap_phat = np.where(due[:, None], phat[back, idx], cap_phat)
-            next_pose = np.where(due, next_pose + period, next_pose)
-        # what the vehicle accelerated with: its attitude's thrust axis
-        q = v.state[:, 6:10]
-        w_, x_, y_, z_ = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        re3 = np.stack([2 * (x_ * z_ + w_ * y_), 2 * (y_ * z_ - w_ * x_), 1 - 2 * (x_ * x_ + y_ * y_)], axis=1)
-        u_app = -(thrust * G_MPS2 / believed)[:, None] * re3
-        u_app[:, 2] += G_MPS2
-        obs = hosmo_update(obs, meas + (obs.pos_m - cap_phat), u_app, dt, ctrl.observer_gains)
-        p_ref = samples.pos_m[k]
-        ref = Reference(ones * p_ref, ones * samples.vel_mps[k], ones * samples.acc_mps2[k])
-        st, out = ctrl.step(replace(st, observer=obs), obs.pos_m, ref, yaw, dt)
-        sp = out.setpoint
-        thrust = sp.thrust.copy()
-        v.q_sp[:] = sp.q
-        v.thrust_sp[:] = thrust
-        e = np.linalg.norm(pos - p_ref, axis=1)
-        bad = ~np.isfinite(e) | (e > CRASH_M) | (pos[:, 2] > -0.02)
-        crashed |= bad
-        if t + dt >= METRIC_FROM_S:
-            err_sq += np.where(crashed, 0.0, e * e)
-            err_max = np.maximum(err_max, np.where(np.isfinite(e), e, np.inf))
-            if last_out is not None:
-                tv += np.sum(np.abs(out.u_cmd_mps2 - last_out), axis=1)
-            counted += 1
-        last_out = out.u_cmd_mps2.copy()
-        settle = np.where(e > SETTLED_M, t + dt, settle)
+        _observe(k, dt, head, v.state, hist, phat, delay, next_pose, period, fs.noise_m,
+                 rng.standard_normal((n, 3)), meas, cap_phat, thrust, believed, obs.pos_m, obs.vel_mps,
+                 obs.dist_mps2, og.lambda1, og.lambda2, og.lambda3, og.eps_m, og.dist_max_mps2)
+        ref_pos[:] = samples.pos_m[k]
+        ref_vel[:] = samples.vel_mps[k]
+        ref_acc[:] = samples.acc_mps2[k]
+        st, out = ctrl.step(replace(st, observer=obs), obs.pos_m, ref, yaw, dt, observe=False)
+        _score(k, dt, k >= first_scored, v.state, samples.pos_m[k], out.u_cmd_mps2, last_u, out.setpoint.q,
+               out.setpoint.thrust, v.q_sp, v.thrust_sp, thrust, err_sq, err_max, tv, settle, crashed,
+               CRASH_M, SETTLED_M)
     span = max(duration_s - METRIC_FROM_S, dt)
-    rms = np.sqrt(err_sq / max(counted, 1))
+    counted = max(ticks - first_scored, 1)
+    rms = np.sqrt(err_sq / counted)
     return {"rms_error_m": np.where(crashed, np.inf, rms), "max_error_m": np.where(crashed, np.inf, err_max),
             "settling_time_s": np.where(settle >= duration_s - dt, np.inf, settle),
             "control_tv_per_s": tv / span, "crashed": crashed}

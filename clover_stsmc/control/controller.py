@@ -58,7 +58,8 @@ class PositionController(Protocol):
 
     def init_state(self, pos_meas_m, vel_mps=None) -> State: ...
 
-    def step(self, state, pos_meas_m, ref: Reference, yaw_rad, dt_s: float, frozen=None) -> tuple: ...
+    def step(self, state, pos_meas_m, ref: Reference, yaw_rad, dt_s: float, frozen=None,
+             observe: bool = True) -> tuple: ...
 
 
 def _c(x, shape) -> np.ndarray:
@@ -101,14 +102,17 @@ class StsmcController:
         obs = ObserverState.at(_c(pos_meas_m, (self.n, 3)), None if vel_mps is None else _c(vel_mps, (self.n, 3)))
         return StsmcState(obs, np.zeros((self.n, 3)))
 
-    def step(self, state: StsmcState, pos_meas_m, ref: Reference, yaw_rad, dt_s: float, frozen=None):
+    def step(self, state: StsmcState, pos_meas_m, ref: Reference, yaw_rad, dt_s: float, frozen=None,
+             observe: bool = True):
+        """One control step. observe=False leaves the observer as it came: for callers that run
+        their own (the node's anchored observer, the campaign's delay-compensated one)."""
         n, og, g, lim = self.n, self.observer_gains, self.gains, self.limits
         o = _outputs(n)
         w = np.empty((n, 3))
         fz = self._not_frozen if frozen is None else _c(frozen, (n,))
         _stsmc_step(
             _c(pos_meas_m, (n, 3)), _c(ref.pos_m, (n, 3)), _c(ref.vel_mps, (n, 3)), _c(ref.acc_mps2, (n, 3)),
-            _c(yaw_rad, (n,)), float(dt_s), fz,
+            _c(yaw_rad, (n,)), float(dt_s), fz, bool(observe),
             state.observer.pos_m, state.observer.vel_mps, state.observer.dist_mps2, state.w_mps2,
             g.c1, g.k1, g.k2, g.boundary_m_s, g.w_max_mps2, g.injection,
             og.lambda1, og.lambda2, og.lambda3, og.eps_m, og.dist_max_mps2,
@@ -137,7 +141,8 @@ class PidController:
         z = np.zeros((self.n, 3))
         return PidState(obs, z, z.copy(), obs.vel_mps.copy())
 
-    def step(self, state: PidState, pos_meas_m, ref: Reference, yaw_rad, dt_s: float, frozen=None):
+    def step(self, state: PidState, pos_meas_m, ref: Reference, yaw_rad, dt_s: float, frozen=None,
+             observe: bool = True):
         n, og, lim = self.n, self.observer_gains, self.limits
         kp, kv, ki, kd, vlim = self._arrays
         o = _outputs(n)
@@ -145,7 +150,7 @@ class PidController:
         fz = self._not_frozen if frozen is None else _c(frozen, (n,))
         _pid_step(
             _c(pos_meas_m, (n, 3)), _c(ref.pos_m, (n, 3)), _c(ref.vel_mps, (n, 3)), _c(ref.acc_mps2, (n, 3)),
-            _c(yaw_rad, (n,)), float(dt_s), fz,
+            _c(yaw_rad, (n,)), float(dt_s), fz, bool(observe),
             state.observer.pos_m, state.observer.vel_mps, state.observer.dist_mps2,
             state.vel_int_mps2, state.vel_dot_mps2, state.vel_prev_mps,
             kp, kv, ki, kd, vlim,

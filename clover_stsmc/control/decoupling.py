@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._jit import njit
-from ..geometry import G_MPS2, euler_to_quat
+from ..geometry import G_MPS2
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,16 @@ class ThrustLimits:
 
 
 @njit
+def _half_angle(c, s):
+    """cos(a/2), sin(a/2) from cos a >= 0 and sin a, without trigonometry."""
+    ch = math.sqrt(0.5 * (1.0 + c))
+    return ch, 0.5 * s / ch
+
+
+@njit
 def decouple_row(ux, uy, uz, yaw, tilt_max, thr_min, thr_max, thr_xy_margin, hover):
-    """Returns (ux_a, uy_a, uz_a, roll, pitch, thrust_norm, sat_xy, sat_z) for one vehicle."""
+    """Returns (ux_a, uy_a, uz_a, roll, pitch, thrust_norm, sat_xy, sat_z, qw, qx, qy, qz) for one
+    vehicle; q is the ZYX quaternion of (roll, pitch, yaw), as geometry.euler_to_quat gives it."""
     scale = G_MPS2 / hover  # specific thrust (m/s^2) per unit of normalized thrust
     t_min = thr_min * scale
     t_max = thr_max * scale
@@ -82,21 +90,32 @@ def decouple_row(ux, uy, uz, yaw, tilt_max, thr_min, thr_max, thr_xy_margin, hov
         ty *= k
         sat_xy = 1.0
     thrust = math.sqrt(tx * tx + ty * ty + tz_c * tz_c)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    roll = math.asin(min(1.0, max(-1.0, (tx * sy - ty * cy) / thrust)))
-    pitch = math.atan2(tx * cy + ty * sy, tz_c)
-    return -tx, -ty, G_MPS2 - tz_c, roll, pitch, thrust / scale, sat_xy, sat_z
+    # The half angles come from the thrust vector itself (tz_c > 0 keeps roll and pitch inside
+    # +-90 deg, where the cosines are >= 0): two trigonometric calls per vehicle instead of eight.
+    cyh, syh = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    cy, sy = 1.0 - 2.0 * syh * syh, 2.0 * syh * cyh
+    s_roll = min(1.0, max(-1.0, (tx * sy - ty * cy) / thrust))
+    fwd = tx * cy + ty * sy
+    roll = math.asin(s_roll)
+    pitch = math.atan2(fwd, tz_c)
+    hp = math.hypot(fwd, tz_c)
+    crh, srh = _half_angle(math.sqrt(max(0.0, 1.0 - s_roll * s_roll)), s_roll)
+    cph, sph = _half_angle(tz_c / hp, fwd / hp)
+    qw = crh * cph * cyh + srh * sph * syh
+    qx = srh * cph * cyh - crh * sph * syh
+    qy = crh * sph * cyh + srh * cph * syh
+    qz = crh * cph * syh - srh * sph * cyh
+    return -tx, -ty, G_MPS2 - tz_c, roll, pitch, thrust / scale, sat_xy, sat_z, qw, qx, qy, qz
 
 
 @njit
 def _decouple(u, yaw, tilt_max, thr_min, thr_max, margin, hover, u_out, rpy_out, q_out, thr_out, sat_out):
     for i in range(u.shape[0]):
-        ax, ay, az, r, p, t, sxy, sz = decouple_row(
+        ax, ay, az, r, p, t, sxy, sz, w, x, y, z = decouple_row(
             u[i, 0], u[i, 1], u[i, 2], yaw[i], tilt_max[i], thr_min[i], thr_max[i], margin[i], hover[i]
         )
         u_out[i, 0], u_out[i, 1], u_out[i, 2] = ax, ay, az
         rpy_out[i, 0], rpy_out[i, 1], rpy_out[i, 2] = r, p, yaw[i]
-        w, x, y, z = euler_to_quat(r, p, yaw[i])
         q_out[i, 0], q_out[i, 1], q_out[i, 2], q_out[i, 3] = w, x, y, z
         thr_out[i] = t
         sat_out[i, 0], sat_out[i, 1], sat_out[i, 2] = sxy, sxy, sz

@@ -59,7 +59,7 @@ class PidGains:
 
 @njit
 def _pid_step(
-    y, pos_r, vel_r, acc_r, yaw_d, dt, frozen,
+    y, pos_r, vel_r, acc_r, yaw_d, dt, frozen, observe,
     x1, x2, x3, vel_int, vel_dot, vel_prev,
     kp, kv, ki, kd, vlim,
     l1, l2, l3, eps, dmax,
@@ -147,8 +147,11 @@ def _pid_step(
             o_u_app[i, j] = thr[j] * G_MPS2 / h
         o_u_app[i, 2] += G_MPS2
         for j in range(3):
-            a, b, c = hosmo_axis_step(x1[i, j], x2[i, j], x3[i, j], y[i, j], o_u_app[i, j], dt,
-                                      l1[i, j], l2[i, j], l3[i, j], eps[i, j], dmax[i, j])
+            if observe:
+                a, b, c = hosmo_axis_step(x1[i, j], x2[i, j], x3[i, j], y[i, j], o_u_app[i, j], dt,
+                                          l1[i, j], l2[i, j], l3[i, j], eps[i, j], dmax[i, j])
+            else:
+                a, b, c = x1[i, j], x2[i, j], x3[i, j]
             o_x1[i, j] = a
             o_x2[i, j] = b
             o_x3[i, j] = x3[i, j] if hold else c

@@ -27,7 +27,6 @@ import math
 from .._jit import njit
 from .decoupling import decouple_row
 from .observer import hosmo_axis_step, sat, sign
-from ..geometry import euler_to_quat
 
 
 @njit
@@ -47,7 +46,7 @@ def stsmc_axis_command(y, xr, vr, ar, x1, x2, x3, w, c1, k1, lambda2, inj):
 
 @njit
 def _stsmc_step(
-    y, pos_r, vel_r, acc_r, yaw_d, dt, frozen,
+    y, pos_r, vel_r, acc_r, yaw_d, dt, frozen, observe,
     x1, x2, x3, w,
     c1, k1, k2, bl, w_max, inj,
     l1, l2, l3, eps, dmax,
@@ -61,14 +60,13 @@ def _stsmc_step(
                                       inj[i, j])
             o_u_cmd[i, j] = u
             o_s[i, j] = s
-        ax, ay, az, roll, pitch, thr, sxy, sz = decouple_row(
+        ax, ay, az, roll, pitch, thr, sxy, sz, qw, qx, qy, qz = decouple_row(
             o_u_cmd[i, 0], o_u_cmd[i, 1], o_u_cmd[i, 2], yaw_d[i],
             tilt_max[i], thr_min[i], thr_max[i], margin[i], hover[i],
         )
         o_u_app[i, 0], o_u_app[i, 1], o_u_app[i, 2] = ax, ay, az
         o_sat[i, 0], o_sat[i, 1], o_sat[i, 2] = sxy, sxy, sz
         o_rpy[i, 0], o_rpy[i, 1], o_rpy[i, 2] = roll, pitch, yaw_d[i]
-        qw, qx, qy, qz = euler_to_quat(roll, pitch, yaw_d[i])
         o_q[i, 0], o_q[i, 1], o_q[i, 2], o_q[i, 3] = qw, qx, qy, qz
         o_thr[i] = thr
         hold = frozen[i] != 0.0
@@ -81,8 +79,11 @@ def _stsmc_step(
                 o_w[i, j] = w[i, j]
             else:
                 o_w[i, j] = min(w_max[i, j], max(-w_max[i, j], w[i, j] + dt * w_dot))
-            a, b, c = hosmo_axis_step(x1[i, j], x2[i, j], x3[i, j], y[i, j], o_u_app[i, j], dt,
-                                      l1[i, j], l2[i, j], l3[i, j], eps[i, j], dmax[i, j])
+            if observe:
+                a, b, c = hosmo_axis_step(x1[i, j], x2[i, j], x3[i, j], y[i, j], o_u_app[i, j], dt,
+                                          l1[i, j], l2[i, j], l3[i, j], eps[i, j], dmax[i, j])
+            else:
+                a, b, c = x1[i, j], x2[i, j], x3[i, j]
             o_x1[i, j] = a
             o_x2[i, j] = b
             o_x3[i, j] = x3[i, j] if hold else c

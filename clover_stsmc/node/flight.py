@@ -497,7 +497,7 @@ class Node:
         ref = Reference(ref_s.pos_m[None], zero if hold else ref_s.vel_mps[None], zero if hold else ref_s.acc_mps2[None])
         st = replace(self.ctrl_state, observer=est)
         st_new, out = self.ctrl.step(st, est.pos_m, ref, np.array([self.home_yaw]), self.stats.period_s,
-                                     np.array([1.0 if (frozen or coasting) else 0.0]))
+                                     np.array([1.0 if (frozen or coasting) else 0.0]), observe=False)
         self.ctrl_state = st_new
         sp = out.setpoint
         thrust = float(sp.thrust[0])
