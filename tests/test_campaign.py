@@ -2,11 +2,15 @@
 pool, or Ray; an interrupted campaign resumes without repeating a flight; tuning writes a config."""
 
 import csv
+
+import numpy as np
 import pytest
 
 from clover_stsmc.campaign.batch import FlightSet, fly
 from clover_stsmc.campaign.run import COLUMNS, read_results, run_campaign, summary, tune, tuned_config_text
-from clover_stsmc.campaign.spec import load_campaign
+from clover_stsmc.campaign.spec import flight_set, load_campaign, trajectory_of
+from clover_stsmc.config import ControlConfig
+from clover_stsmc.control import hover_thrust as HTE
 from clover_stsmc.cli import main
 from clover_stsmc.config import load_config
 from clover_stsmc.errors import ConfigError
@@ -25,6 +29,7 @@ draw:
   noise_m: {uniform: [0, 0.002]}
   latency_s: {choice: [0, 0.02, 0.04]}
   mass_scale: {normal: [1.0, 0.05]}
+  loop_rate_hz: {choice: [50, 100]}
 gains: {L: [1, 2]}
 """
 
@@ -56,6 +61,38 @@ def test_n_vehicles_fly_exactly_like_one():
                                                            "pose_rate_hz", "mass_scale", "hover_error")))
         alone = fly("stsmc", traj, 6.0, one)
         assert alone["rms_error_m"][0] == pytest.approx(together["rms_error_m"][i], rel=1e-9)
+
+
+def test_each_flight_flies_at_its_own_loop_rate(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(SMALL.replace("flights: 12", "flights: 6").replace("controllers: [stsmc, pid]", "controllers: [pid]")
+                 .replace("  noise_m: {uniform: [0, 0.002]}\n", "").replace("  gust_std_mps2: {uniform: [0, 0.3]}\n", ""))
+    c = load_campaign(p)
+    res = read_results(run_campaign(c, tmp_path / "out", workers=1))
+    assert set(res["loop_rate_hz"]) == {50.0, 100.0}
+    params = c.draw()
+    for f in range(6):  # no noise, no gusts: a flight alone at its rate is the flight in the campaign
+        alone = fly("pid", trajectory_of(c), c.duration_s, flight_set(params, f, f + 1, {}),
+                    ControlConfig(rate_hz=float(params["loop_rate_hz"][f])))
+        assert alone["rms_error_m"][0] == pytest.approx(res["rms_error_m"][list(res["flight"]).index(f)], rel=1e-9)
+
+
+def test_the_hover_thrust_estimate_absorbs_a_wrong_hover_throttle():
+    traj = Helix((0, 0, -2.0), 1.0, 0.1, 0.5)
+    fs = FlightSet.nominal(3)
+    fs.hover_error[:] = [-0.3, 0.0, 0.3]
+    m = fly("stsmc", traj, 20.0, fs)
+    assert m["rms_error_m"].max() < 0.06  # a fixed 30 % error alone would cost 25 cm at +30 %
+
+
+def test_hover_thrust_estimator_moves_towards_the_true_hover():
+    k = HTE.smoothing_gain(0.5, HTE.HOVER_THRUST_TAU_S)
+    # believed too low: the vehicle sinks, xi_z > 0 (NED down); too high: it climbs
+    assert HTE.hover_thrust_step(0.4, 2.0, k) > 0.4
+    assert HTE.hover_thrust_step(0.5, 0.0, k) == 0.5
+    assert HTE.hover_thrust_step(0.6, -2.0, k) < 0.6
+    assert HTE.hover_thrust_step(0.89, 9.0, 1.0) == HTE.HOVER_MAX
+    assert HTE.smoothing_gain(1.0, 1.0) == pytest.approx(1 - np.exp(-1.0)) and HTE.smoothing_gain(-1.0, 1.0) == 0.0
 
 
 def test_stsmc_beats_pid_under_the_papers_disturbance():
@@ -121,6 +158,8 @@ def test_cli_campaign(tmp_path, capsys):
     ("draw: {wind: 3}", "unknown setting"),
     ("gains: {k1: [-1]}", "positive"),
     ("map: [noise_m]", "two of"),
+    ("draw: {loop_rate_hz: {uniform: [50, 100]}}", "a setting"),
+    ("draw: {loop_rate_hz: {choice: [50, 400]}}", "choices must lie"),
 ])
 def test_campaign_file_errors(tmp_path, patch, problem):
     key = patch.split(":")[0]

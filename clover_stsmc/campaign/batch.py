@@ -1,6 +1,9 @@
 """N flights at once: the control core and the 6-DOF model over arrays of shape (N, 3), one
 virtual clock, no MAVLink (that path is the node's, tested on its own).
 
+The controller runs at cfg.control.rate_hz for all N (a campaign flies each loop rate it draws as
+its own batch), the physics and PX4's inner loop at physics_hz.
+
 Per flight: its own disturbance (sinusoid amplitude, rate and phase; gusts), position noise,
 pose latency and rate, mass and hover-throttle error, and optionally its own gains. The same
 controller objects and kernels the node flies one vehicle with run here over N; the observer is
@@ -18,6 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..config import ControlConfig, build_controller, observer_gains, stsmc_gains
+from ..control import hover_thrust as HTE
 from ..control.controller import Reference, StsmcController
 from ..control.gains import ObserverGains, StsmcGains, levant_observer_gains, super_twisting_gains
 from .._jit import njit
@@ -49,6 +53,13 @@ class FlightSet:
     @property
     def n(self) -> int:
         return self.noise_m.shape[0]
+
+    def take(self, idx) -> "FlightSet":
+        """The flights at idx (an index array or a mask), gains included."""
+        arrays = {f: getattr(self, f)[idx].copy() for f in (
+            "dist_amp_mps2", "dist_omega_rad_s", "dist_phase_rad", "gust_std_mps2", "gust_tau_s", "noise_m",
+            "latency_s", "pose_rate_hz", "mass_scale", "hover_error")}
+        return FlightSet(**arrays, gains={k: np.asarray(v)[idx].copy() for k, v in self.gains.items()})
 
     @staticmethod
     def nominal(n: int) -> "FlightSet":
@@ -96,10 +107,13 @@ def _sense(k, dt, gust, gust_a, gust_b, normals, dist_amp, dist_omega, dist_phas
 
 @njit
 def _observe(k, dt, head, state, hist, phat, delay, next_pose, period, noise_m, normals, meas, cap_phat,
-             thrust, believed, obs_pos, obs_vel, obs_dist, l1, l2, l3, eps, dmax):
+             thrust, believed, obs_pos, obs_vel, obs_dist, l1, l2, l3, eps, dmax, dist_lp, crashed):
     """After the physics of tick k: record the truth and the observer's estimate, take the poses
-    that are due (delayed, noisy, held in between), and step the observer on the pose carried to
-    now and on the acceleration of the vehicle's attitude. head is the ring's newest slot."""
+    that are due (delayed, noisy, held in between), step the observer on the pose carried to now
+    and on the acceleration of the vehicle's attitude, and refine the hover thrust the controller
+    believes in (the node's estimator). head is the ring's newest slot."""
+    k_lp = 1.0 if k == 0 else HTE.smoothing_gain(dt, HTE.DIST_SMOOTH_TAU_S)
+    k_h = HTE.smoothing_gain(dt, HTE.HOVER_THRUST_TAU_S)
     t_next = (k + 1) * dt
     hl = hist.shape[0]
     for i in range(state.shape[0]):
@@ -123,6 +137,9 @@ def _observe(k, dt, head, state, hist, phat, delay, next_pose, period, noise_m, 
             obs_pos[i, j], obs_vel[i, j], obs_dist[i, j] = hosmo_axis_step(
                 obs_pos[i, j], obs_vel[i, j], obs_dist[i, j], y, u, dt,
                 l1[i, j], l2[i, j], l3[i, j], eps[i, j], dmax[i, j])
+            dist_lp[i, j] += k_lp * (obs_dist[i, j] - dist_lp[i, j])
+        if not crashed[i]:
+            believed[i] = HTE.hover_thrust_step(believed[i], dist_lp[i, 2], k_h)
 
 
 @njit
@@ -165,8 +182,11 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
     true_hover = np.array([af.hover_throttle(m) for m in fs.mass_scale])
     # PX4 maps normalized thrust to motor command linearly; the vehicle's true hover is where the
     # thrust curve gives m g. The controller only knows its (possibly wrong) belief of it.
-    believed = np.clip(true_hover * (1.0 + fs.hover_error), 0.05, 0.95)
-    ctrl = _controller(cfg, controller, fs, believed)
+    ctrl = _controller(cfg, controller, fs, np.clip(true_hover * (1.0 + fs.hover_error), 0.05, 0.95))
+    # The controller's hover thrust, refined in flight by the node's estimator: the same array the
+    # controller reads, so an update reaches it on the next tick.
+    believed = ctrl.limits.hover_thrust
+    dist_lp = np.zeros((n, 3))  # the disturbance estimate smoothed, for the hover-thrust estimate
     og = ctrl.observer_gains
     start = traj.sample(0.0).pos_m
     v.state[:, 0:3] = start
@@ -215,7 +235,7 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
         head = (head + 1) % hist_len  # a ring: hist[(head - d) % H] is the position d ticks ago
         _observe(k, dt, head, v.state, hist, phat, delay, next_pose, period, fs.noise_m,
                  rng.standard_normal((n, 3)), meas, cap_phat, thrust, believed, obs.pos_m, obs.vel_mps,
-                 obs.dist_mps2, og.lambda1, og.lambda2, og.lambda3, og.eps_m, og.dist_max_mps2)
+                 obs.dist_mps2, og.lambda1, og.lambda2, og.lambda3, og.eps_m, og.dist_max_mps2, dist_lp, crashed)
         ref_pos[:] = samples.pos_m[k]
         ref_vel[:] = samples.vel_mps[k]
         ref_acc[:] = samples.acc_mps2[k]

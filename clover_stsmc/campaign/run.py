@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import ControlConfig
 from ..errors import UserError
 from .batch import fly
 from .spec import PARAMS, Campaign, flight_set, trajectory_of
@@ -27,7 +28,14 @@ def run_task(c: Campaign, task: tuple) -> list[list]:
     params = c.draw()
     gains = c.gain_points()[gp] if controller == "stsmc" else {}
     fs = flight_set(params, lo, hi, gains)
-    m = fly(controller, trajectory_of(c), c.duration_s, fs, seed=c.seed * 100_003 + tid)
+    rates = params["loop_rate_hz"][lo:hi]
+    m = {k: np.empty(hi - lo, dtype=bool if k == "crashed" else float) for k in METRICS}
+    for r in np.unique(rates):  # one batch per loop rate: the N flights of a batch share the clock
+        idx = np.flatnonzero(rates == r)
+        part = fly(controller, trajectory_of(c), c.duration_s, fs.take(idx), ControlConfig(rate_hz=float(r)),
+                   seed=(c.seed * 100_003 + tid) * 1_009 + int(round(r)))
+        for k in METRICS:
+            m[k][idx] = part[k]
     rows = []
     for i in range(hi - lo):
         f = lo + i

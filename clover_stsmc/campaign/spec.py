@@ -24,7 +24,9 @@ PARAMS = {  # name: (default, low, high)
     "pose_rate_hz": (50.0, 1.0, 1000.0),
     "mass_scale": (1.0, 0.5, 2.0),
     "hover_error": (0.0, -0.5, 0.5),
+    "loop_rate_hz": (100.0, 10.0, 250.0),  # the controller's; at most the physics' 250 Hz
 }
+SETTINGS = ("loop_rate_hz",)  # drawn from a few values, not a continuum: each value flies as its own batch
 GAIN_KEYS = ("c1", "k1", "k2", "L", "eps_m")
 TRAJECTORIES = ("helix", "circle", "hover")
 
@@ -117,6 +119,8 @@ def _dist(f: Fields, key: str) -> Dist:
         return Dist("const", (float(v),))
     if isinstance(v, dict) and len(v) == 1:
         kind, args = next(iter(v.items()))
+        if key in SETTINGS and kind != "choice":
+            f.fail(key, "is a setting, not a continuum: give a number or {choice: [a, b, ...]}")
         if kind in ("uniform", "normal", "loguniform") and isinstance(args, list) and len(args) == 2 and all(
                 num(a) for a in args):
             if kind != "normal" and not args[0] <= args[1]:
@@ -127,6 +131,8 @@ def _dist(f: Fields, key: str) -> Dist:
                 f.fail(key, "loguniform takes positive bounds")
             return Dist(kind, tuple(float(a) for a in args))
         if kind == "choice" and isinstance(args, list) and args and all(num(a) for a in args):
+            if key in SETTINGS and not all(lo <= a <= hi for a in args):
+                f.fail(key, f"choices must lie in [{lo:g}, {hi:g}], got {args}")
             return Dist("choice", tuple(float(a) for a in args))
     f.fail(key, "must be a number, {uniform: [lo, hi]}, {normal: [mean, std]}, {loguniform: [lo, hi]} "
                 "or {choice: [a, b, ...]}")

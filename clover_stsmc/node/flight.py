@@ -21,6 +21,7 @@ import numpy as np
 
 from ..config import Config, build_controller, with_overrides
 from ..control import async_observer as AO
+from ..control import hover_thrust as HTE
 from ..control.controller import Reference
 from ..geometry import G_MPS2, euler_to_quat
 from .link import Link
@@ -213,9 +214,9 @@ class Node:
                         self.row["resyncs"] = self.resyncs
                     else:
                         self.anchor = AO.measure(self.anchor, m.t_s, [m.pos_ned_m], gains, frozen)
-                    d = self.anchor.state.dist_mps2
                     dt = min(0.2, max(0.0, m.t_s - self.last_meas_t)) if math.isfinite(self.last_meas_t) else 0.0
-                    k = 1.0 - math.exp(-dt / 1.0)
+                    d = self.anchor.state.dist_mps2
+                    k = HTE.smoothing_gain(dt, HTE.DIST_SMOOTH_TAU_S)
                     self.dist_lp = d.copy() if self.dist_lp is None else self.dist_lp + k * (d - self.dist_lp)
                 else:
                     self.anchor = AO.start(m.t_s, [m.pos_ned_m])
@@ -458,13 +459,8 @@ class Node:
             return landed == LANDED_ON_GROUND
         return self.anchor.pos_meas_m[0, 2] > self.plan.home_ned_m[2] - 0.05
 
-    HOVER_THRUST_TAU_S = 3.0
-
     def _estimate_hover_thrust(self, now: float, frozen: bool, coasting: bool):
-        """PX4's hover-thrust estimator, in our terms: a steady vertical disturbance estimate is a
-        wrong hover thrust, and a wrong hover thrust also scales every horizontal acceleration, which
-        the observer can only chase. So the hover thrust follows h / (1 - xi_z / g), slowly (3 s)
-        enough for the observer to hand its xi_z over as the model changes."""
+        """PX4's hover-thrust estimator (control/hover_thrust.py), in flight only."""
         if frozen or coasting or self.dist_lp is None or self.state not in (TAKEOFF, FLY):
             self._hte_t = None
             return
@@ -472,10 +468,8 @@ class Node:
             self._hte_t = now
             return
         dt, self._hte_t = now - self._hte_t, now
-        ratio = min(1.6, max(0.6, 1.0 / (1.0 - float(self.dist_lp[0, 2]) / G_MPS2)))
-        h = self.hover_thrust + (1.0 - math.exp(-dt / self.HOVER_THRUST_TAU_S)) * (self.hover_thrust * ratio
-                                                                                    - self.hover_thrust)
-        self.hover_thrust = min(0.9, max(0.1, h))
+        self.hover_thrust = HTE.hover_thrust_step(self.hover_thrust, float(self.dist_lp[0, 2]),
+                                                  HTE.smoothing_gain(dt, HTE.HOVER_THRUST_TAU_S))
         self.ctrl.limits.hover_thrust[0] = self.hover_thrust
         self.row["hover_thrust"] = self.hover_thrust
 

@@ -1,6 +1,6 @@
 # 1,000 flights of the Clover helix: the paper's disturbance (scaled 0.5-1.5x, random phase and a
 # rate around 1 rad/s), gusts, vision-grade position noise and latency, mass and hover-throttle
-# errors; STSMC over a gain grid against PX4's PID.
+# errors, two loop rates; STSMC over a gain grid against PX4's PID.
 trajectory: {kind: helix, radius_m: 1.0, pitch_m: 0.1, omega_rad_s: 0.5, altitude_m: 2.0}
 duration_s: 30
 controllers: [stsmc, pid]
@@ -17,6 +17,7 @@ draw:
   pose_rate_hz: {choice: [30, 40]}
   mass_scale: {uniform: [0.9, 1.15]}
   hover_error: {uniform: [-0.1, 0.1]}
+  loop_rate_hz: {choice: [50, 100]}           # the node's loop: 100 Hz, 50 on a loaded Pi
 gains: {L: [1, 2, 3], c1: [1.0, 1.5, 2.0]}
 tv_max_per_s: 25
 map: [noise_m, latency_s]
