@@ -57,7 +57,7 @@ def _render_floor(rays, M, tex, ss, sign, floor_level, out):
                         continue
                     u = (M[0, 0] * x + M[0, 1] * y + M[0, 2] * z) / hw
                     v = (M[1, 0] * x + M[1, 1] * y + M[1, 2] * z) / hw
-                    if u < 0.0 or v < 0.0 or u >= tw - 1 or v >= th - 1:
+                    if not (0.0 <= u < tw - 1 and 0.0 <= v < th - 1):  # NaN-safe: NaN fails both
                         acc += floor_level
                         continue
                     u0, v0 = int(u), int(v)

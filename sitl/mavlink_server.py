@@ -130,6 +130,7 @@ class SitlServer:
         self.received = 0
         self.bad_packets = 0
         self.setpoints = 0
+        self.setpoints_dropped = 0  # non-finite or non-unit attitude targets, dropped as PX4 does
         self._truth_next = 0.0
         self.battery_used_mah = 0.0
         self.running = True
@@ -229,6 +230,7 @@ class SitlServer:
             q = np.array(msg.q, dtype=float)
             vals = [*q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust]
             if not all(math.isfinite(x) for x in vals) or abs(np.linalg.norm(q) - 1.0) > 0.1:
+                self.setpoints_dropped += 1
                 return  # PX4 drops non-finite or non-unit setpoints
             mask = msg.type_mask
             att = AttitudeTarget(q / np.linalg.norm(q), min(1.0, max(0.0, msg.thrust)),

@@ -47,6 +47,29 @@ def test_stsmc_beats_the_px4_baseline_under_the_papers_disturbance(tmp_path):
     assert pid.rms_error_m > 5 * st.rms_error_m, (st.rms_error_m, pid.rms_error_m)
 
 
+def test_a_non_finite_setpoint_is_never_sent_the_node_hands_over_to_land(tmp_path, monkeypatch):
+    # Fault injection into our own controller (the autopilot stays the real sitl one): from the
+    # 500th step on (~4 s into the flight) its thrust is NaN.
+    from clover_stsmc.control.controller import StsmcController
+
+    real, calls = StsmcController.step, []
+
+    def broken(self, *a, **k):
+        st, out = real(self, *a, **k)
+        calls.append(1)
+        if len(calls) > 500:
+            out.setpoint.thrust[:] = np.nan
+        return st, out
+    monkeypatch.setattr(StsmcController, "step", broken)
+    r = lockstep(CFG, HOVER, tmp_path / "f.csv")
+    assert "HANDOVER" in states(r) and r.state == flight.DONE and r.exit_code == flight.EXIT_FAILED
+    why = [w for _, _, new, w in r.transitions if new == "HANDOVER"][0]
+    assert "non-finite setpoint" in why
+    assert r.server.setpoints_dropped == 0  # PX4 never saw a NaN: the stream went on, level
+    ap = r.server.ap
+    assert not ap.armed and ap.landed()
+
+
 def test_refused_arm_is_reported_with_px4s_reason(tmp_path):
     r = lockstep(CFG, HOVER, tmp_path / "f.csv", scenario=Scenario(preflight_failure="Preflight Fail: baro"))
     assert r.exit_code == flight.EXIT_FAILED and r.state == flight.FAILED

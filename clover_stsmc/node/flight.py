@@ -107,6 +107,7 @@ class Node:
         self.prev_meas = None
         self.resyncs = 0  # observer restarts after an innovation beyond node.resync_m
         self._hte_t = None
+        self._last_emergency = ""
         self.last_sp = None
         self.errors_m: list[float] = []
         self.stats = LoopStats(1.0 / cfg.control.rate_hz)
@@ -495,6 +496,11 @@ class Node:
         self.ctrl_state = st_new
         sp = out.setpoint
         thrust = float(sp.thrust[0])
+        if not (math.isfinite(thrust) and np.all(np.isfinite(sp.q))):
+            # PX4 would drop it and fail over to its offboard-loss action a second later; hand
+            # over now instead (the caller's handler streams a level hover into AUTO.LAND).
+            raise FloatingPointError(f"the controller gave a non-finite setpoint (thrust {thrust}, estimate "
+                                     f"{np.round(est.pos_m[0], 3).tolist()} m)")
         ramp = min(1.0, (now - self.t_armed) / THRUST_RAMP_S) if self.t_armed is not None else 1.0
         thrust *= ramp
         u_app = zero if frozen else self._achieved_acceleration(now, thrust, sp.u_applied_mps2)
@@ -542,7 +548,9 @@ class Node:
 
     def _emergency(self, now: float, why: str):
         """Something broke inside the node: hand the vehicle to PX4's LAND, keep streaming a level hover."""
-        print(f"clover-stsmc: {why}", file=sys.stderr)
+        if why != self._last_emergency:  # once per cause, not once per tick until PX4 confirms
+            print(f"clover-stsmc: {why}", file=sys.stderr)
+            self._last_emergency = why
         if self.state in OWNING or self.state in (LANDING, HANDOVER):
             q = euler_to_quat(0.0, 0.0, self.home_yaw)
             self.link.send_attitude_target(now, q, self.hover_thrust)
