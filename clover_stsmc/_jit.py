@@ -9,7 +9,15 @@ runs as ordinary Python, slower but identical in result.
 from __future__ import annotations
 
 try:
+    import llvmlite.binding as _llvm
     from numba import njit as _numba_njit
+
+    # The physics' structure-of-arrays kernels read and write some 30 rows in one loop; LLVM's
+    # loop vectorizer gives up on that many possible overlaps by default ("too many memory
+    # checks") and runs them one vehicle at a time. With the runtime overlap checks allowed it
+    # runs 8 vehicles per instruction: the 6-DOF step is 4x faster. Only a cost threshold.
+    _llvm.set_option("", "--runtime-memory-check-threshold=512")
+    _llvm.set_option("", "--vectorize-memory-check-threshold=512")
 
     def njit(*args, **kwargs):
         kwargs.setdefault("cache", True)

@@ -10,6 +10,9 @@ against the air (wind), an external acceleration (the lumped disturbance), and
 a floor at z = 0 the vehicle rests on. RK4 with the rotor thrusts held over
 the step; the lag itself is integrated exactly.
 
+The kernels take a structure of arrays (the state transposed, (17, N)) so that one loop body
+runs over 8 vehicles at once; `physics.VehicleBatch` keeps the (N, 17) state its readers see.
+
 Rotors (PX4 quad_x order): 1 front-right, 2 rear-left, 3 front-left, 4 rear-right;
 1 and 2 spin CCW, 3 and 4 CW. Thrust pushes along -z_body.
 """
@@ -68,95 +71,107 @@ def _derivs(vx, vy, vz, qw, qx, qy, qz, w0, w1, w2,
             (tq2 - (iyy - ixx) * w0 * w1) * inv_izz)
 
 
-@njit(inline="always")
-def dynamics_row(state, motor_cmd, params, wind, ext_acc, i, dt):
-    """Advance vehicle i by dt in place (the arrays as in step_dynamics). The state stays in
-    registers through the RK4 stages. Whole arrays and an index, not row views: a view per call
-    costs more than the arithmetic here (reference counting)."""
-    m = params[i, P_MASS]
-    ixx, iyy, izz = params[i, P_IXX], params[i, P_IYY], params[i, P_IZZ]
-    inv_m = 1.0 / m
-    clin, cquad = params[i, P_CLIN] * inv_m, params[i, P_CQUAD] * inv_m
-    tmax, km = params[i, P_TMAX], params[i, P_KM]
-    wx, wy, wz = wind[i, 0], wind[i, 1], wind[i, 2]
-    ax, ay, az = ext_acc[i, 0], ext_acc[i, 1], ext_acc[i, 2]
-    # Motor lag, exact for a held command; then the curve.
-    a = math.exp(-dt / params[i, P_TAU])
-    fac = params[i, P_FAC]
-    d = params[i, P_ARM] * 0.7071067811865476
-    thrust = 0.0
-    tq0 = 0.0
-    tq1 = 0.0
-    tq2 = 0.0
-    for r in range(4):
-        c = min(1.0, max(0.0, motor_cmd[i, r]))
-        f = c + (state[i, 13 + r] - c) * a
-        state[i, 13 + r] = f
-        t_r = tmax * (fac * f * f + (1.0 - fac) * f)
-        thrust += t_r
-        tq0 += -ROTOR_Y[r] * d * t_r
-        tq1 += ROTOR_X[r] * d * t_r
-        tq2 += ROTOR_YAW[r] * km * t_r
-    th = thrust * inv_m
-    ii, ij, ik = 1.0 / ixx, 1.0 / iyy, 1.0 / izz
-    x0, x1, x2, x3, x4, x5 = state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5]
-    x6, x7, x8, x9 = state[i, 6], state[i, 7], state[i, 8], state[i, 9]
-    x10, x11, x12 = state[i, 10], state[i, 11], state[i, 12]
-    k1 = _derivs(x3, x4, x5, x6, x7, x8, x9, x10, x11, x12,
-                 th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
-    h = 0.5 * dt
-    k2 = _derivs(x3 + h * k1[3], x4 + h * k1[4], x5 + h * k1[5], x6 + h * k1[6], x7 + h * k1[7],
-                 x8 + h * k1[8], x9 + h * k1[9], x10 + h * k1[10], x11 + h * k1[11], x12 + h * k1[12],
-                 th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
-    k3 = _derivs(x3 + h * k2[3], x4 + h * k2[4], x5 + h * k2[5], x6 + h * k2[6], x7 + h * k2[7],
-                 x8 + h * k2[8], x9 + h * k2[9], x10 + h * k2[10], x11 + h * k2[11], x12 + h * k2[12],
-                 th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
-    k4 = _derivs(x3 + dt * k3[3], x4 + dt * k3[4], x5 + dt * k3[5], x6 + dt * k3[6], x7 + dt * k3[7],
-                 x8 + dt * k3[8], x9 + dt * k3[9], x10 + dt * k3[10], x11 + dt * k3[11], x12 + dt * k3[12],
-                 th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
-    c = dt / 6.0
-    x0 += c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-    x1 += c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-    x2 += c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-    x3 += c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-    x4 += c * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-    x5 += c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-    x6 += c * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
-    x7 += c * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
-    x8 += c * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
-    x9 += c * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
-    x10 += c * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
-    x11 += c * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
-    x12 += c * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
-    nq = 1.0 / math.sqrt(x6 * x6 + x7 * x7 + x8 * x8 + x9 * x9)
-    x6 *= nq
-    x7 *= nq
-    x8 *= nq
-    x9 *= nq
-    # The floor (z = 0 in NED, z down): the legs hold the vehicle up.
-    if x2 >= 0.0:
-        x2 = 0.0
-        lift = thrust * (1.0 - 2.0 * (x7 * x7 + x8 * x8))
-        if x5 > 0.0:
-            x5 = 0.0
-        if lift < m * (G_MPS2 + az):
-            # Resting: no sliding, no tipping; keep the heading.
-            yaw = math.atan2(2.0 * (x6 * x9 + x7 * x8), 1.0 - 2.0 * (x8 * x8 + x9 * x9))
-            x3 = x4 = x5 = 0.0
-            x6 = math.cos(0.5 * yaw)
-            x7 = x8 = 0.0
-            x9 = math.sin(0.5 * yaw)
-            x10 = x11 = x12 = 0.0
-    state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4], state[i, 5] = x0, x1, x2, x3, x4, x5
-    state[i, 6], state[i, 7], state[i, 8], state[i, 9] = x6, x7, x8, x9
-    state[i, 10], state[i, 11], state[i, 12] = x10, x11, x12
+@njit
+def motor_lag(params, dt, alpha):
+    """exp(-dt / tau) per vehicle: the rotors' lag over one step, exact for a held command."""
+    for i in range(params.shape[1]):
+        alpha[i] = math.exp(-dt / params[P_TAU, i])
 
 
 @njit
-def step_dynamics(state, motor_cmd, params, wind, ext_acc, dt):
-    """Advance every vehicle by dt in place. motor_cmd (N, 4) in [0, 1]; params (N, 11)."""
-    for i in range(state.shape[0]):
-        dynamics_row(state, motor_cmd, params, wind, ext_acc, i, dt)
+def rk4_soa(S, motor_cmd, params, wind, ext_acc, alpha, dt):
+    """Advance every vehicle by dt in place, in the air (the floor is `floor_soa`'s).
+
+    Structure of arrays: S (17, N), motor_cmd (4, N) in [0, 1], params (11, N), wind and ext_acc
+    (3, N), alpha (N,) from motor_lag. No branch and no library call but sqrt in the loop, so the
+    compiler runs it over 8 vehicles at once (see clover_stsmc/_jit.py): 4x faster than one by one.
+    """
+    for i in range(S.shape[1]):
+        m = params[P_MASS, i]
+        ixx, iyy, izz = params[P_IXX, i], params[P_IYY, i], params[P_IZZ, i]
+        inv_m = 1.0 / m
+        clin, cquad = params[P_CLIN, i] * inv_m, params[P_CQUAD, i] * inv_m
+        tmax, km, fac = params[P_TMAX, i], params[P_KM, i], params[P_FAC, i]
+        d = params[P_ARM, i] * 0.7071067811865476
+        wx, wy, wz = wind[0, i], wind[1, i], wind[2, i]
+        ax, ay, az = ext_acc[0, i], ext_acc[1, i], ext_acc[2, i]
+        a = alpha[i]
+        c0 = min(1.0, max(0.0, motor_cmd[0, i]))
+        c1 = min(1.0, max(0.0, motor_cmd[1, i]))
+        c2 = min(1.0, max(0.0, motor_cmd[2, i]))
+        c3 = min(1.0, max(0.0, motor_cmd[3, i]))
+        f0 = c0 + (S[13, i] - c0) * a
+        f1 = c1 + (S[14, i] - c1) * a
+        f2 = c2 + (S[15, i] - c2) * a
+        f3 = c3 + (S[16, i] - c3) * a
+        S[13, i], S[14, i], S[15, i], S[16, i] = f0, f1, f2, f3
+        t0 = tmax * (fac * f0 * f0 + (1.0 - fac) * f0)
+        t1 = tmax * (fac * f1 * f1 + (1.0 - fac) * f1)
+        t2 = tmax * (fac * f2 * f2 + (1.0 - fac) * f2)
+        t3 = tmax * (fac * f3 * f3 + (1.0 - fac) * f3)
+        # rotor r at (ROTOR_X[r], ROTOR_Y[r]) arm/sqrt(2): roll from -y, pitch from x, yaw from the spin
+        tq0 = d * (-t0 + t1 + t2 - t3)
+        tq1 = d * (t0 - t1 + t2 - t3)
+        tq2 = km * (t0 + t1 - t2 - t3)
+        th = (t0 + t1 + t2 + t3) * inv_m
+        ii, ij, ik = 1.0 / ixx, 1.0 / iyy, 1.0 / izz
+        x0, x1, x2, x3, x4, x5 = S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i]
+        x6, x7, x8, x9, x10, x11, x12 = S[6, i], S[7, i], S[8, i], S[9, i], S[10, i], S[11, i], S[12, i]
+        k1 = _derivs(x3, x4, x5, x6, x7, x8, x9, x10, x11, x12,
+                     th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
+        h = 0.5 * dt
+        k2 = _derivs(x3 + h * k1[3], x4 + h * k1[4], x5 + h * k1[5], x6 + h * k1[6], x7 + h * k1[7],
+                     x8 + h * k1[8], x9 + h * k1[9], x10 + h * k1[10], x11 + h * k1[11], x12 + h * k1[12],
+                     th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
+        k3 = _derivs(x3 + h * k2[3], x4 + h * k2[4], x5 + h * k2[5], x6 + h * k2[6], x7 + h * k2[7],
+                     x8 + h * k2[8], x9 + h * k2[9], x10 + h * k2[10], x11 + h * k2[11], x12 + h * k2[12],
+                     th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
+        k4 = _derivs(x3 + dt * k3[3], x4 + dt * k3[4], x5 + dt * k3[5], x6 + dt * k3[6], x7 + dt * k3[7],
+                     x8 + dt * k3[8], x9 + dt * k3[9], x10 + dt * k3[10], x11 + dt * k3[11], x12 + dt * k3[12],
+                     th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
+        c = dt / 6.0
+        x0 += c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        x1 += c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        x2 += c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        x3 += c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        x4 += c * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        x5 += c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+        x6 += c * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+        x7 += c * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+        x8 += c * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+        x9 += c * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+        x10 += c * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
+        x11 += c * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
+        x12 += c * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
+        nq = 1.0 / math.sqrt(x6 * x6 + x7 * x7 + x8 * x8 + x9 * x9)
+        S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i] = x0, x1, x2, x3, x4, x5
+        S[6, i], S[7, i], S[8, i], S[9, i] = x6 * nq, x7 * nq, x8 * nq, x9 * nq
+        S[10, i], S[11, i], S[12, i] = x10, x11, x12
+
+
+@njit
+def floor_soa(S, params, ext_acc):
+    """The floor (z = 0 in NED, z down): the legs hold a vehicle up; one resting on them neither
+    slides nor tips, and keeps its heading."""
+    for i in range(S.shape[1]):
+        if S[2, i] < 0.0:
+            continue
+        S[2, i] = 0.0
+        if S[5, i] > 0.0:
+            S[5, i] = 0.0
+        tmax, fac = params[P_TMAX, i], params[P_FAC, i]
+        thrust = 0.0
+        for r in range(4):
+            f = S[13 + r, i]
+            thrust += tmax * (fac * f * f + (1.0 - fac) * f)
+        qw, qx, qy, qz = S[6, i], S[7, i], S[8, i], S[9, i]
+        lift = thrust * (1.0 - 2.0 * (qx * qx + qy * qy))
+        if lift < params[P_MASS, i] * (G_MPS2 + ext_acc[2, i]):
+            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            for j in range(3, 13):
+                S[j, i] = 0.0
+            S[6, i] = math.cos(0.5 * yaw)
+            S[9, i] = math.sin(0.5 * yaw)
 
 
 @njit

@@ -20,7 +20,6 @@ import numpy as np
 from clover_stsmc._jit import njit
 from clover_stsmc.geometry import quat_mul
 
-from .dynamics import ROTOR_X, ROTOR_Y, ROTOR_YAW
 
 # Gains array layout (shared by all vehicles of a batch).
 (G_ROLL_P, G_PITCH_P, G_YAW_P, G_YAW_WEIGHT,
@@ -100,61 +99,48 @@ def attitude_rate_setpoint(qw, qx, qy, qz, dw, dx, dy, dz, g):
     return r0, r1, r2
 
 
-@njit(inline="always")
-def inner_loop_row(state, q_sp, thrust_sp, rate_sp_in, use_rates, armed, ctrl, g, dt, motor_out, rate_sp_out, i):
-    """Attitude + rate control and mixing for vehicle i (the arrays as in inner_loop)."""
-    if armed[i] == 0.0:
-        for r in range(4):
-            motor_out[i, r] = 0.0
-        for j in range(6):
-            ctrl[i, j] = 0.0
-        rate_sp_out[i, 0] = 0.0
-        rate_sp_out[i, 1] = 0.0
-        rate_sp_out[i, 2] = 0.0
-        return
-    s = state[i]
-    w0, w1, w2 = s[10], s[11], s[12]
-    if use_rates[i] != 0.0:
-        r0, r1, r2 = rate_sp_in[i, 0], rate_sp_in[i, 1], rate_sp_in[i, 2]
+@njit
+def inner_loop_vehicle(qw, qx, qy, qz, w0, w1, w2, dw, dx, dy, dz, thrust_sp, r0_in, r1_in, r2_in, use_rates, armed,
+                       i0, i1, i2, p0, p1, p2, g, dt):
+    """Attitude + rate control and mixing for one vehicle, scalars in and out.
+
+    In: attitude q, body rates w, the setpoint (attitude d, thrust, rates and whether to use
+    them), armed, the rate integrators i and previous rates p. Out: the four motor commands, the
+    rate setpoint, the new integrators and previous rates (13 values).
+    """
+    if armed == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if use_rates != 0.0:
+        r0, r1, r2 = r0_in, r1_in, r2_in
     else:
-        r0, r1, r2 = attitude_rate_setpoint(s[6], s[7], s[8], s[9],
-                                            q_sp[i, 0], q_sp[i, 1], q_sp[i, 2], q_sp[i, 3], g)
-    rate_sp_out[i, 0], rate_sp_out[i, 1], rate_sp_out[i, 2] = r0, r1, r2
+        r0, r1, r2 = attitude_rate_setpoint(qw, qx, qy, qz, dw, dx, dy, dz, g)
     e0, e1, e2 = r0 - w0, r1 - w1, r2 - w2
-    d0 = (w0 - ctrl[i, 3]) / dt
-    d1 = (w1 - ctrl[i, 4]) / dt
-    d2 = (w2 - ctrl[i, 5]) / dt
-    tr = g[G_RR_P] * e0 + ctrl[i, 0] - g[G_RR_D] * d0
-    tp = g[G_PR_P] * e1 + ctrl[i, 1] - g[G_PR_D] * d1
-    ty = g[G_YR_P] * e2 + ctrl[i, 2] - g[G_YR_D] * d2
+    inv_dt = 1.0 / dt
+    tr = g[G_RR_P] * e0 + i0 - g[G_RR_D] * (w0 - p0) * inv_dt
+    tp = g[G_PR_P] * e1 + i1 - g[G_PR_D] * (w1 - p1) * inv_dt
+    ty = g[G_YR_P] * e2 + i2 - g[G_YR_D] * (w2 - p2) * inv_dt
     lim = g[G_INT_LIM]
-    ctrl[i, 0] = min(lim, max(-lim, ctrl[i, 0] + g[G_RR_I] * e0 * dt))
-    ctrl[i, 1] = min(lim, max(-lim, ctrl[i, 1] + g[G_PR_I] * e1 * dt))
-    ctrl[i, 2] = min(lim, max(-lim, ctrl[i, 2] + g[G_YR_I] * e2 * dt))
-    ctrl[i, 3], ctrl[i, 4], ctrl[i, 5] = w0, w1, w2
-    # Mixer: roll/pitch first; shift the collective to fit, then yaw gets what is left.
-    t = min(1.0, max(0.0, thrust_sp[i]))
-    lo, hi = 1.0, 0.0
-    for r in range(4):
-        v = -ROTOR_Y[r] * 0.5 * tr + ROTOR_X[r] * 0.5 * tp
-        motor_out[i, r] = v
-        lo = min(lo, v)
-        hi = max(hi, v)
+    i0 = min(lim, max(-lim, i0 + g[G_RR_I] * e0 * dt))
+    i1 = min(lim, max(-lim, i1 + g[G_PR_I] * e1 * dt))
+    i2 = min(lim, max(-lim, i2 + g[G_YR_I] * e2 * dt))
+    # Mixer (rotors as in dynamics.py: ROTOR_X, ROTOR_Y, ROTOR_YAW): roll/pitch first; shift the
+    # collective to fit, then yaw gets what is left.
+    t = min(1.0, max(0.0, thrust_sp))
+    v0 = 0.5 * (-tr + tp)
+    v1 = 0.5 * (tr - tp)
+    v2 = 0.5 * (tr + tp)
+    v3 = 0.5 * (-tr - tp)
+    lo = min(1.0, v0, v1, v2, v3)
+    hi = max(0.0, v0, v1, v2, v3)
     shift = 0.0
     if t + hi > 1.0:
         shift = 1.0 - (t + hi)
     if t + lo + shift < 0.0:
         shift = -(t + lo)
-    for r in range(4):
-        motor_out[i, r] = min(1.0, max(0.0, motor_out[i, r] + t + shift + ROTOR_YAW[r] * 0.5 * ty))
-
-
-@njit
-def inner_loop(state, q_sp, thrust_sp, rate_sp_in, use_rates, armed, ctrl, g, dt, motor_out, rate_sp_out):
-    """Attitude + rate control and mixing for every vehicle.
-
-    ctrl (N, 6): rate integrators (3) and previous rates (3), updated in place.
-    use_rates[i] != 0 takes rate_sp_in[i] directly (rate setpoints), else the attitude loop.
-    """
-    for i in range(state.shape[0]):
-        inner_loop_row(state, q_sp, thrust_sp, rate_sp_in, use_rates, armed, ctrl, g, dt, motor_out, rate_sp_out, i)
+    base = t + shift
+    y = 0.5 * ty
+    m0 = min(1.0, max(0.0, v0 + base + y))
+    m1 = min(1.0, max(0.0, v1 + base + y))
+    m2 = min(1.0, max(0.0, v2 + base - y))
+    m3 = min(1.0, max(0.0, v3 + base - y))
+    return m0, m1, m2, m3, r0, r1, r2, i0, i1, i2, w0, w1, w2

@@ -12,29 +12,53 @@ from clover_stsmc._jit import njit
 from clover_stsmc.geometry import quat_to_euler
 
 from .disturbances import DisturbanceConfig, Disturbances
-from .dynamics import dynamics_row, initial_state
-from .inner_loop import InnerLoopGains, inner_loop_row
+from .dynamics import floor_soa, initial_state, motor_lag, rk4_soa
+from .inner_loop import InnerLoopGains, inner_loop_vehicle
 from .vehicle import Airframe
 
 
 @njit
+def _inner_loops(S, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, rotor_gain, dt, M, rate_sp_out):
+    """PX4's inner loop for every vehicle: S (17, N) in, motor commands M (4, N) out."""
+    for i in range(S.shape[1]):
+        o = inner_loop_vehicle(S[6, i], S[7, i], S[8, i], S[9, i], S[10, i], S[11, i], S[12, i],
+                               q_sp[i, 0], q_sp[i, 1], q_sp[i, 2], q_sp[i, 3], thrust_sp[i],
+                               rates_sp[i, 0], rates_sp[i, 1], rates_sp[i, 2], use_rates[i], armed[i],
+                               ctrl[i, 0], ctrl[i, 1], ctrl[i, 2], ctrl[i, 3], ctrl[i, 4], ctrl[i, 5], gains, dt)
+        for r in range(4):
+            M[r, i] = o[r] * rotor_gain[i, r]  # a weak motor delivers a fraction of its command
+        rate_sp_out[i, 0], rate_sp_out[i, 1], rate_sp_out[i, 2] = o[4], o[5], o[6]
+        for j in range(6):
+            ctrl[i, j] = o[7 + j]
+
+
+@njit
 def advance(state, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, params, rotor_gain, wind, ext_acc,
-            dt, steps, motor, rate_sp_out, accel_out):
+            dt, steps, motor, rate_sp_out, accel_out, soa):
     """`steps` steps of inner loop + motors + 6-DOF for every vehicle, setpoints and disturbance held.
 
-    Vehicle by vehicle, all its steps at once: its state stays in cache, and there is one call
-    per controller tick, not one per physics step. accel_out gets the last step's mean acceleration.
+    One call per controller tick, not one per physics step; the dynamics run on the transposed
+    state (dynamics.py: 8 vehicles per instruction) in `soa`, a (39, N) scratch array: state,
+    parameters, wind, acceleration, motors, motor lag, velocity. accel_out gets the last step's
+    mean acceleration.
     """
-    for i in range(state.shape[0]):
-        for _ in range(steps):
-            v0, v1, v2 = state[i, 3], state[i, 4], state[i, 5]
-            inner_loop_row(state, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, dt, motor, rate_sp_out, i)
-            for r in range(4):
-                motor[i, r] *= rotor_gain[i, r]
-            dynamics_row(state, motor, params, wind, ext_acc, i, dt)
-            accel_out[i, 0] = (state[i, 3] - v0) / dt
-            accel_out[i, 1] = (state[i, 4] - v1) / dt
-            accel_out[i, 2] = (state[i, 5] - v2) / dt
+    S, P, W, A, M = soa[0:17], soa[17:28], soa[28:31], soa[31:34], soa[34:38]
+    S[:] = state.T
+    P[:] = params.T
+    W[:] = wind.T
+    A[:] = ext_acc.T
+    alpha = soa[38]
+    motor_lag(P, dt, alpha)
+    v0 = soa[3:6].copy()
+    for k in range(steps):
+        if k == steps - 1:
+            v0[:] = S[3:6]
+        _inner_loops(S, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, rotor_gain, dt, M, rate_sp_out)
+        rk4_soa(S, M, P, W, A, alpha, dt)
+        floor_soa(S, P, A)
+    state[:] = S.T
+    motor[:] = M.T
+    accel_out[:] = ((S[3:6] - v0) / dt).T
 
 
 class VehicleBatch:
@@ -64,6 +88,7 @@ class VehicleBatch:
         self.extra_acc = np.zeros((n, 3))  # injected: a gust beyond the disturbance model (m/s^2, NED)
         self.rotor_gain = np.ones((n, 4))  # injected: a weak motor delivers a fraction of its command
         self._acc = np.zeros((n, 3))
+        self._soa = np.zeros((39, n))  # the kernels' transposed scratch (physics.advance)
 
     def set_mass_scale(self, i: int, scale: float):
         self.params[i] = self.airframe.packed(scale)
@@ -80,7 +105,7 @@ class VehicleBatch:
             np.add(self.disturbances.acc, self.extra_acc, out=self._acc)
             advance(self.state, self.q_sp, self.thrust_sp, self.rates_sp, self.use_rates, self.armed, self.ctrl,
                     self.gains, self.params, self.rotor_gain, self.disturbances.wind, self._acc, dt, chunk,
-                    self.motor, self.rate_sp_out, self.accel_ned)
+                    self.motor, self.rate_sp_out, self.accel_ned, self._soa)
             self.t_s += dt * chunk
 
     # Views, for readers.

@@ -49,18 +49,20 @@ def rows(path):
 
 
 def test_n_vehicles_fly_exactly_like_one():
+    # 19: the physics runs 8 vehicles per instruction and the rest one by one; both paths must agree
     traj = Helix((0, 0, -2.0), 1.0, 0.1, 0.5)
-    fs = FlightSet.nominal(3)
-    fs.dist_amp_mps2[:] = [[0.6, 0.4, 0.2], [0.0, 0.0, 0.0], [1.2, -0.8, 0.4]]
-    fs.mass_scale[:] = [1.0, 1.2, 0.9]
-    fs.latency_s[:] = [0.0, 0.02, 0.04]
+    rng = np.random.default_rng(3)
+    fs = FlightSet.nominal(19)
+    fs.dist_amp_mps2[:] = rng.uniform(0, 1.2, (19, 3))
+    fs.mass_scale[:] = rng.uniform(0.9, 1.15, 19)
+    fs.latency_s[:] = rng.choice([0.0, 0.02, 0.04], 19)
+    fs.hover_error[:] = rng.uniform(-0.1, 0.1, 19)
     together = fly("stsmc", traj, 6.0, fs)
-    for i in range(3):
-        one = FlightSet(*(getattr(fs, f)[i:i + 1] for f in ("dist_amp_mps2", "dist_omega_rad_s", "dist_phase_rad",
-                                                           "gust_std_mps2", "gust_tau_s", "noise_m", "latency_s",
-                                                           "pose_rate_hz", "mass_scale", "hover_error")))
-        alone = fly("stsmc", traj, 6.0, one)
-        assert alone["rms_error_m"][0] == pytest.approx(together["rms_error_m"][i], rel=1e-9)
+    assert len(set(together["rms_error_m"])) == 19  # 19 different flights
+    for i in (0, 7, 8, 15, 16, 18):
+        alone = fly("stsmc", traj, 6.0, fs.take([i]))
+        for k in ("rms_error_m", "max_error_m", "control_tv_per_s"):
+            assert alone[k][0] == pytest.approx(together[k][i], rel=1e-12), (i, k)
 
 
 def test_each_flight_flies_at_its_own_loop_rate(tmp_path):
