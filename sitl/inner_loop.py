@@ -63,84 +63,95 @@ class InnerLoopGains:
 
 
 @njit
-def attitude_rate_setpoint(qw, qx, qy, qz, dw, dx, dy, dz, g):
-    """PX4's attitude P controller: returns the body-rate setpoint (rad/s)."""
-    # Body z axes (world frame) of the current and desired attitude.
-    ezx, ezy, ezz = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
-    edx, edy, edz = 2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx), 1.0 - 2.0 * (dx * dx + dy * dy)
-    # Shortest rotation taking e_z onto e_z_d, applied to q: the reduced (tilt-only) desired attitude.
-    dot = ezx * edx + ezy * edy + ezz * edz
-    cx, cy, cz = ezy * edz - ezz * edy, ezz * edx - ezx * edz, ezx * edy - ezy * edx
-    rw, rx, ry, rz = 1.0 + dot, cx, cy, cz
-    nr = math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
-    if nr < 1e-9:  # opposite axes: any perpendicular axis will do
-        rw, rx, ry, rz = 0.0, 1.0, 0.0, 0.0
-    else:
-        inv = 1.0 / nr
-        rw, rx, ry, rz = rw * inv, rx * inv, ry * inv, rz * inv
-    aw, ax, ay, az = quat_mul(rw, rx, ry, rz, qw, qx, qy, qz)
-    if abs(ax) > 1.0 - 1e-5 or abs(ay) > 1.0 - 1e-5:
-        fw, fx, fy, fz = dw, dx, dy, dz
-    else:
-        # q_mix = q_red^-1 q_d: the remaining yaw rotation, weighted.
+def tilt_first(S, D, red, mix):
+    """First pass, every vehicle: the reduced desired attitude (the shortest rotation taking the
+    body z axis onto the desired one, applied to q) into red (4, N), and the yaw rotation left
+    over, q_mix = q_red^-1 q_d made canonical, into mix: (w, z, degenerate). S is the transposed
+    state (17, N), D the desired attitudes (4, N)."""
+    for i in range(S.shape[1]):
+        qw, qx, qy, qz = S[6, i], S[7, i], S[8, i], S[9, i]
+        dw, dx, dy, dz = D[0, i], D[1, i], D[2, i], D[3, i]
+        ezx, ezy, ezz = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+        edx, edy, edz = 2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx), 1.0 - 2.0 * (dx * dx + dy * dy)
+        dot = ezx * edx + ezy * edy + ezz * edz
+        rw, rx, ry, rz = 1.0 + dot, ezy * edz - ezz * edy, ezz * edx - ezx * edz, ezx * edy - ezy * edx
+        nr = math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+        opposite = nr < 1e-9  # opposite axes: any perpendicular axis will do
+        inv = 1.0 / max(nr, 1e-9)
+        rw = 0.0 if opposite else rw * inv
+        rx = 1.0 if opposite else rx * inv
+        ry = 0.0 if opposite else ry * inv
+        rz = 0.0 if opposite else rz * inv
+        aw, ax, ay, az = quat_mul(rw, rx, ry, rz, qw, qx, qy, qz)
+        red[0, i], red[1, i], red[2, i], red[3, i] = aw, ax, ay, az
         mw, mx, my, mz = quat_mul(aw, -ax, -ay, -az, dw, dx, dy, dz)
-        if mw < 0.0:
-            mw, mx, my, mz = -mw, -mx, -my, -mz
-        # PX4 scales the yaw angle as cos(w acos(mw)), sin(w asin(mz)); for the unit pure-yaw
-        # quaternion with mw >= 0 both angles are atan2(mz, mw), one call instead of two.
-        half = math.atan2(mz, mw) * g[G_YAW_WEIGHT]
-        fw, fx, fy, fz = quat_mul(aw, ax, ay, az, math.cos(half), 0.0, 0.0, math.sin(half))
-    ew, ex, ey, ez = quat_mul(qw, -qx, -qy, -qz, fw, fx, fy, fz)
-    if ew < 0.0:
-        ex, ey, ez = -ex, -ey, -ez
-    r0 = min(g[G_RR_MAX], max(-g[G_RR_MAX], 2.0 * ex * g[G_ROLL_P]))
-    r1 = min(g[G_PR_MAX], max(-g[G_PR_MAX], 2.0 * ey * g[G_PITCH_P]))
-    r2 = min(g[G_YR_MAX], max(-g[G_YR_MAX], 2.0 * ez * g[G_YAW_P] * 1.0))
-    return r0, r1, r2
+        sg = -1.0 if mw < 0.0 else 1.0
+        mix[0, i], mix[1, i] = sg * mw, sg * mz
+        mix[2, i] = 1.0 if (abs(ax) > 1.0 - 1e-5 or abs(ay) > 1.0 - 1e-5) else 0.0
 
 
 @njit
-def inner_loop_vehicle(qw, qx, qy, qz, w0, w1, w2, dw, dx, dy, dz, thrust_sp, r0_in, r1_in, r2_in, use_rates, armed,
-                       i0, i1, i2, p0, p1, p2, g, dt):
-    """Attitude + rate control and mixing for one vehicle, scalars in and out.
+def yaw_weight(mix, weight):
+    """Second pass, the only one with trigonometry (so the others run 8 vehicles per instruction):
+    the left-over yaw scaled by MC_YAW_WEIGHT, (w, z) -> (cos, sin) of the weighted half angle.
+    PX4 writes it cos(w acos(mw)), sin(w asin(mz)); for the unit pure-yaw quaternion with mw >= 0
+    both angles are atan2(mz, mw)."""
+    for i in range(mix.shape[1]):
+        half = math.atan2(mix[1, i], mix[0, i]) * weight
+        mix[0, i], mix[1, i] = math.cos(half), math.sin(half)
 
-    In: attitude q, body rates w, the setpoint (attitude d, thrust, rates and whether to use
-    them), armed, the rate integrators i and previous rates p. Out: the four motor commands, the
-    rate setpoint, the new integrators and previous rates (13 values).
-    """
-    if armed == 0.0:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    if use_rates != 0.0:
-        r0, r1, r2 = r0_in, r1_in, r2_in
-    else:
-        r0, r1, r2 = attitude_rate_setpoint(qw, qx, qy, qz, dw, dx, dy, dz, g)
-    e0, e1, e2 = r0 - w0, r1 - w1, r2 - w2
+
+@njit
+def rates_and_mix(S, D, red, mix, thrust_sp, rates_in, use_rates, armed, C, rotor_gain, g, dt, M, rates_out):
+    """Third pass, every vehicle: attitude P -> body-rate setpoint (or the rates given, where
+    use_rates), rate PID (D on the measured rate, integrator limit), quad-X mixer, the weak-motor
+    factor rotor_gain (4, N), into the motor commands M (4, N). C (6, N) holds the rate
+    integrators and the previous rates; disarmed vehicles get zeros everywhere."""
     inv_dt = 1.0 / dt
-    tr = g[G_RR_P] * e0 + i0 - g[G_RR_D] * (w0 - p0) * inv_dt
-    tp = g[G_PR_P] * e1 + i1 - g[G_PR_D] * (w1 - p1) * inv_dt
-    ty = g[G_YR_P] * e2 + i2 - g[G_YR_D] * (w2 - p2) * inv_dt
     lim = g[G_INT_LIM]
-    i0 = min(lim, max(-lim, i0 + g[G_RR_I] * e0 * dt))
-    i1 = min(lim, max(-lim, i1 + g[G_PR_I] * e1 * dt))
-    i2 = min(lim, max(-lim, i2 + g[G_YR_I] * e2 * dt))
-    # Mixer (rotors as in dynamics.py: ROTOR_X, ROTOR_Y, ROTOR_YAW): roll/pitch first; shift the
-    # collective to fit, then yaw gets what is left.
-    t = min(1.0, max(0.0, thrust_sp))
-    v0 = 0.5 * (-tr + tp)
-    v1 = 0.5 * (tr - tp)
-    v2 = 0.5 * (tr + tp)
-    v3 = 0.5 * (-tr - tp)
-    lo = min(1.0, v0, v1, v2, v3)
-    hi = max(0.0, v0, v1, v2, v3)
-    shift = 0.0
-    if t + hi > 1.0:
-        shift = 1.0 - (t + hi)
-    if t + lo + shift < 0.0:
-        shift = -(t + lo)
-    base = t + shift
-    y = 0.5 * ty
-    m0 = min(1.0, max(0.0, v0 + base + y))
-    m1 = min(1.0, max(0.0, v1 + base + y))
-    m2 = min(1.0, max(0.0, v2 + base - y))
-    m3 = min(1.0, max(0.0, v3 + base - y))
-    return m0, m1, m2, m3, r0, r1, r2, i0, i1, i2, w0, w1, w2
+    for i in range(S.shape[1]):
+        qw, qx, qy, qz = S[6, i], S[7, i], S[8, i], S[9, i]
+        w0, w1, w2 = S[10, i], S[11, i], S[12, i]
+        fw, fx, fy, fz = quat_mul(red[0, i], red[1, i], red[2, i], red[3, i], mix[0, i], 0.0, 0.0, mix[1, i])
+        degenerate = mix[2, i] != 0.0
+        fw = D[0, i] if degenerate else fw
+        fx = D[1, i] if degenerate else fx
+        fy = D[2, i] if degenerate else fy
+        fz = D[3, i] if degenerate else fz
+        ew, ex, ey, ez = quat_mul(qw, -qx, -qy, -qz, fw, fx, fy, fz)
+        sg = -2.0 if ew < 0.0 else 2.0
+        given = use_rates[i] != 0.0
+        r0 = rates_in[0, i] if given else min(g[G_RR_MAX], max(-g[G_RR_MAX], sg * ex * g[G_ROLL_P]))
+        r1 = rates_in[1, i] if given else min(g[G_PR_MAX], max(-g[G_PR_MAX], sg * ey * g[G_PITCH_P]))
+        r2 = rates_in[2, i] if given else min(g[G_YR_MAX], max(-g[G_YR_MAX], sg * ez * g[G_YAW_P]))
+        e0, e1, e2 = r0 - w0, r1 - w1, r2 - w2
+        tr = g[G_RR_P] * e0 + C[0, i] - g[G_RR_D] * (w0 - C[3, i]) * inv_dt
+        tp = g[G_PR_P] * e1 + C[1, i] - g[G_PR_D] * (w1 - C[4, i]) * inv_dt
+        ty = g[G_YR_P] * e2 + C[2, i] - g[G_YR_D] * (w2 - C[5, i]) * inv_dt
+        i0 = min(lim, max(-lim, C[0, i] + g[G_RR_I] * e0 * dt))
+        i1 = min(lim, max(-lim, C[1, i] + g[G_PR_I] * e1 * dt))
+        i2 = min(lim, max(-lim, C[2, i] + g[G_YR_I] * e2 * dt))
+        # Mixer (rotors as in dynamics.py): roll/pitch first; shift the collective to fit, then
+        # yaw gets what is left.
+        t = min(1.0, max(0.0, thrust_sp[i]))
+        v0, v1, v2, v3 = 0.5 * (-tr + tp), 0.5 * (tr - tp), 0.5 * (tr + tp), 0.5 * (-tr - tp)
+        lo = min(1.0, min(min(v0, v1), min(v2, v3)))
+        hi = max(0.0, max(max(v0, v1), max(v2, v3)))
+        shift = 1.0 - (t + hi) if t + hi > 1.0 else 0.0
+        shift = -(t + lo) if t + lo + shift < 0.0 else shift
+        base = t + shift
+        y = 0.5 * ty
+        on = armed[i] != 0.0
+        M[0, i] = min(1.0, max(0.0, v0 + base + y)) * rotor_gain[0, i] if on else 0.0
+        M[1, i] = min(1.0, max(0.0, v1 + base + y)) * rotor_gain[1, i] if on else 0.0
+        M[2, i] = min(1.0, max(0.0, v2 + base - y)) * rotor_gain[2, i] if on else 0.0
+        M[3, i] = min(1.0, max(0.0, v3 + base - y)) * rotor_gain[3, i] if on else 0.0
+        rates_out[0, i] = r0 if on else 0.0
+        rates_out[1, i] = r1 if on else 0.0
+        rates_out[2, i] = r2 if on else 0.0
+        C[0, i] = i0 if on else 0.0
+        C[1, i] = i1 if on else 0.0
+        C[2, i] = i2 if on else 0.0
+        C[3, i] = w0 if on else 0.0
+        C[4, i] = w1 if on else 0.0
+        C[5, i] = w2 if on else 0.0

@@ -13,23 +13,11 @@ from clover_stsmc.geometry import quat_to_euler
 
 from .disturbances import DisturbanceConfig, Disturbances
 from .dynamics import floor_soa, initial_state, motor_lag, rk4_soa
-from .inner_loop import InnerLoopGains, inner_loop_vehicle
+from .inner_loop import G_YAW_WEIGHT, InnerLoopGains, rates_and_mix, tilt_first, yaw_weight
 from .vehicle import Airframe
 
 
-@njit
-def _inner_loops(S, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, rotor_gain, dt, M, rate_sp_out):
-    """PX4's inner loop for every vehicle: S (17, N) in, motor commands M (4, N) out."""
-    for i in range(S.shape[1]):
-        o = inner_loop_vehicle(S[6, i], S[7, i], S[8, i], S[9, i], S[10, i], S[11, i], S[12, i],
-                               q_sp[i, 0], q_sp[i, 1], q_sp[i, 2], q_sp[i, 3], thrust_sp[i],
-                               rates_sp[i, 0], rates_sp[i, 1], rates_sp[i, 2], use_rates[i], armed[i],
-                               ctrl[i, 0], ctrl[i, 1], ctrl[i, 2], ctrl[i, 3], ctrl[i, 4], ctrl[i, 5], gains, dt)
-        for r in range(4):
-            M[r, i] = o[r] * rotor_gain[i, r]  # a weak motor delivers a fraction of its command
-        rate_sp_out[i, 0], rate_sp_out[i, 1], rate_sp_out[i, 2] = o[4], o[5], o[6]
-        for j in range(6):
-            ctrl[i, j] = o[7 + j]
+SOA_ROWS = 66
 
 
 @njit
@@ -37,27 +25,34 @@ def advance(state, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, par
             dt, steps, motor, rate_sp_out, accel_out, soa):
     """`steps` steps of inner loop + motors + 6-DOF for every vehicle, setpoints and disturbance held.
 
-    One call per controller tick, not one per physics step; the dynamics run on the transposed
-    state (dynamics.py: 8 vehicles per instruction) in `soa`, a (39, N) scratch array: state,
-    parameters, wind, acceleration, motors, motor lag, velocity. accel_out gets the last step's
-    mean acceleration.
+    One call per controller tick, not one per physics step. The kernels run on transposed rows
+    of `soa`, a (SOA_ROWS, N) scratch, so that their loops take 8 vehicles per instruction
+    (see clover_stsmc/_jit.py). accel_out gets the last step's mean acceleration.
     """
     S, P, W, A, M = soa[0:17], soa[17:28], soa[28:31], soa[31:34], soa[34:38]
+    alpha, D, R_in, C, G = soa[38], soa[39:43], soa[43:46], soa[46:52], soa[52:56]
+    red, mix, R_out, v0 = soa[56:60], soa[60:63], soa[63:66], soa[3:6].copy()
     S[:] = state.T
     P[:] = params.T
     W[:] = wind.T
     A[:] = ext_acc.T
-    alpha = soa[38]
+    D[:] = q_sp.T
+    R_in[:] = rates_sp.T
+    C[:] = ctrl.T
+    G[:] = rotor_gain.T
     motor_lag(P, dt, alpha)
-    v0 = soa[3:6].copy()
     for k in range(steps):
         if k == steps - 1:
             v0[:] = S[3:6]
-        _inner_loops(S, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, rotor_gain, dt, M, rate_sp_out)
+        tilt_first(S, D, red, mix)
+        yaw_weight(mix, gains[G_YAW_WEIGHT])
+        rates_and_mix(S, D, red, mix, thrust_sp, R_in, use_rates, armed, C, G, gains, dt, M, R_out)
         rk4_soa(S, M, P, W, A, alpha, dt)
         floor_soa(S, P, A)
     state[:] = S.T
+    ctrl[:] = C.T
     motor[:] = M.T
+    rate_sp_out[:] = R_out.T
     accel_out[:] = ((S[3:6] - v0) / dt).T
 
 
@@ -88,7 +83,7 @@ class VehicleBatch:
         self.extra_acc = np.zeros((n, 3))  # injected: a gust beyond the disturbance model (m/s^2, NED)
         self.rotor_gain = np.ones((n, 4))  # injected: a weak motor delivers a fraction of its command
         self._acc = np.zeros((n, 3))
-        self._soa = np.zeros((39, n))  # the kernels' transposed scratch (physics.advance)
+        self._soa = np.zeros((SOA_ROWS, n))  # the kernels' transposed scratch (advance)
 
     def set_mass_scale(self, i: int, scale: float):
         self.params[i] = self.airframe.packed(scale)
