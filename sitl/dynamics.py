@@ -45,12 +45,15 @@ def initial_state(n: int = 1, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -
     return s
 
 
-@njit
-def _derivs(vx, vy, vz, qw, qx, qy, qz, w0, w1, w2,
-            thrust_mps2, tq0, tq1, tq2, ixx, iyy, izz, inv_ixx, inv_iyy, inv_izz, clin, cquad,
-            wx, wy, wz, ax, ay, az):
-    """Time derivative of (pos, vel, q, w), 13 scalars out. Forces per unit mass: drag terms are
-    given already divided by m, so there is no division in here (this runs 4x per RK4 step)."""
+@njit(inline="always")
+def _derivs(y, f):
+    """Time derivative of (pos, vel, q, w), 13 values, at y = (vel, q, w) (positions do not enter).
+
+    f = (thrust, roll/pitch/yaw torques, Ixx, Iyy, Izz, their inverses, drag, wind, external
+    acceleration): forces per unit mass, drag already divided by m, so no division in here (this
+    runs 4x per RK4 step)."""
+    vx, vy, vz, qw, qx, qy, qz, w0, w1, w2 = y
+    th, tq0, tq1, tq2, ixx, iyy, izz, inv_ixx, inv_iyy, inv_izz, clin, cquad, wx, wy, wz, ax, ay, az = f
     # Body z axis in NED: third column of R(q).
     bzx = 2.0 * (qx * qz + qw * qy)
     bzy = 2.0 * (qy * qz - qw * qx)
@@ -58,9 +61,9 @@ def _derivs(vx, vy, vz, qw, qx, qy, qz, w0, w1, w2,
     rx, ry, rz = vx - wx, vy - wy, vz - wz
     cd = clin + cquad * math.sqrt(rx * rx + ry * ry + rz * rz)
     return (vx, vy, vz,
-            -thrust_mps2 * bzx - cd * rx + ax,
-            -thrust_mps2 * bzy - cd * ry + ay,
-            -thrust_mps2 * bzz - cd * rz + az + G_MPS2,
+            -th * bzx - cd * rx + ax,
+            -th * bzy - cd * ry + ay,
+            -th * bzz - cd * rz + az + G_MPS2,
             # q' = 0.5 q (x) (0, w)
             0.5 * (-qx * w0 - qy * w1 - qz * w2),
             0.5 * (qw * w0 + qy * w2 - qz * w1),
@@ -69,6 +72,31 @@ def _derivs(vx, vy, vz, qw, qx, qy, qz, w0, w1, w2,
             (tq0 - (izz - iyy) * w1 * w2) * inv_ixx,
             (tq1 - (ixx - izz) * w0 * w2) * inv_iyy,
             (tq2 - (iyy - ixx) * w0 * w1) * inv_izz)
+
+
+@njit(inline="always")
+def _along(y, k, h):
+    """An RK4 stage's point: y = (vel, q, w) moved h along the derivative k (13 values)."""
+    return (y[0] + h * k[3], y[1] + h * k[4], y[2] + h * k[5], y[3] + h * k[6], y[4] + h * k[7],
+            y[5] + h * k[8], y[6] + h * k[9], y[7] + h * k[10], y[8] + h * k[11], y[9] + h * k[12])
+
+
+@njit(inline="always")
+def _rk4_sum(x, k1, k2, k3, k4, c):
+    """x + c (k1 + 2 k2 + 2 k3 + k4), 13 values."""
+    return (x[0] + c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+            x[1] + c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+            x[2] + c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+            x[3] + c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+            x[4] + c * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+            x[5] + c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
+            x[6] + c * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]),
+            x[7] + c * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
+            x[8] + c * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
+            x[9] + c * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9]),
+            x[10] + c * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10]),
+            x[11] + c * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11]),
+            x[12] + c * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12]))
 
 
 @njit
@@ -114,39 +142,17 @@ def rk4_soa(S, motor_cmd, params, wind, ext_acc, alpha, dt):
         tq1 = d * (t0 - t1 + t2 - t3)
         tq2 = km * (t0 + t1 - t2 - t3)
         th = (t0 + t1 + t2 + t3) * inv_m
-        ii, ij, ik = 1.0 / ixx, 1.0 / iyy, 1.0 / izz
-        x0, x1, x2, x3, x4, x5 = S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i]
-        x6, x7, x8, x9, x10, x11, x12 = S[6, i], S[7, i], S[8, i], S[9, i], S[10, i], S[11, i], S[12, i]
-        k1 = _derivs(x3, x4, x5, x6, x7, x8, x9, x10, x11, x12,
-                     th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
-        h = 0.5 * dt
-        k2 = _derivs(x3 + h * k1[3], x4 + h * k1[4], x5 + h * k1[5], x6 + h * k1[6], x7 + h * k1[7],
-                     x8 + h * k1[8], x9 + h * k1[9], x10 + h * k1[10], x11 + h * k1[11], x12 + h * k1[12],
-                     th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
-        k3 = _derivs(x3 + h * k2[3], x4 + h * k2[4], x5 + h * k2[5], x6 + h * k2[6], x7 + h * k2[7],
-                     x8 + h * k2[8], x9 + h * k2[9], x10 + h * k2[10], x11 + h * k2[11], x12 + h * k2[12],
-                     th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
-        k4 = _derivs(x3 + dt * k3[3], x4 + dt * k3[4], x5 + dt * k3[5], x6 + dt * k3[6], x7 + dt * k3[7],
-                     x8 + dt * k3[8], x9 + dt * k3[9], x10 + dt * k3[10], x11 + dt * k3[11], x12 + dt * k3[12],
-                     th, tq0, tq1, tq2, ixx, iyy, izz, ii, ij, ik, clin, cquad, wx, wy, wz, ax, ay, az)
-        c = dt / 6.0
-        x0 += c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        x1 += c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        x2 += c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-        x3 += c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-        x4 += c * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-        x5 += c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-        x6 += c * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
-        x7 += c * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
-        x8 += c * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
-        x9 += c * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
-        x10 += c * (k1[10] + 2.0 * k2[10] + 2.0 * k3[10] + k4[10])
-        x11 += c * (k1[11] + 2.0 * k2[11] + 2.0 * k3[11] + k4[11])
-        x12 += c * (k1[12] + 2.0 * k2[12] + 2.0 * k3[12] + k4[12])
-        nq = 1.0 / math.sqrt(x6 * x6 + x7 * x7 + x8 * x8 + x9 * x9)
-        S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i] = x0, x1, x2, x3, x4, x5
-        S[6, i], S[7, i], S[8, i], S[9, i] = x6 * nq, x7 * nq, x8 * nq, x9 * nq
-        S[10, i], S[11, i], S[12, i] = x10, x11, x12
+        f = (th, tq0, tq1, tq2, ixx, iyy, izz, 1.0 / ixx, 1.0 / iyy, 1.0 / izz, clin, cquad, wx, wy, wz, ax, ay, az)
+        y = (S[3, i], S[4, i], S[5, i], S[6, i], S[7, i], S[8, i], S[9, i], S[10, i], S[11, i], S[12, i])
+        k1 = _derivs(y, f)
+        k2 = _derivs(_along(y, k1, 0.5 * dt), f)
+        k3 = _derivs(_along(y, k2, 0.5 * dt), f)
+        k4 = _derivs(_along(y, k3, dt), f)
+        x = _rk4_sum((S[0, i], S[1, i], S[2, i]) + y, k1, k2, k3, k4, dt / 6.0)
+        nq = 1.0 / math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+        S[0, i], S[1, i], S[2, i], S[3, i], S[4, i], S[5, i] = x[0], x[1], x[2], x[3], x[4], x[5]
+        S[6, i], S[7, i], S[8, i], S[9, i] = x[6] * nq, x[7] * nq, x[8] * nq, x[9] * nq
+        S[10, i], S[11, i], S[12, i] = x[10], x[11], x[12]
 
 
 @njit
