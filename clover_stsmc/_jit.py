@@ -3,7 +3,8 @@
 The hot paths (one control step on the Pi, thousands of simulated vehicles in a
 batch) share one implementation written as loops over arrays of shape (N, ...).
 numba compiles them; without it (or with NUMBA_DISABLE_JIT=1) the same source
-runs as ordinary Python, slower but identical in result.
+runs as ordinary Python, slower and equal to rounding (a campaign flight agrees to
+1e-15 after 2 s; the sliding-mode loop then amplifies the last bits, 0.15 % by 6 s).
 """
 
 from __future__ import annotations
@@ -23,10 +24,10 @@ try:
         kwargs.setdefault("cache", True)
         kwargs.setdefault("nogil", True)
         # A division by zero gives inf/nan (and the callers' finiteness checks catch it) instead
-        # of a Python exception: the check per division was 10 % of the physics' time. Fused
-        # multiply-adds and reciprocals are allowed; nothing assumes values are finite.
+        # of a Python exception: the check per division was 10 % of the physics' time. No
+        # fastmath: it bought nothing once the loops were vectorized, and it would part the
+        # compiled results from the plain-Python ones.
         kwargs.setdefault("error_model", "numpy")
-        kwargs.setdefault("fastmath", {"contract", "arcp", "nsz"})
         if args and callable(args[0]):
             return _numba_njit(**kwargs)(args[0])
         return _numba_njit(*args, **kwargs)
