@@ -121,13 +121,14 @@ class Autopilot:
         self._ctrl_state = None
 
     def warm_up(self):
-        """Compile (or load) PX4's position controller now: done on the first AUTO mode mid-flight,
-        a fresh install's compile stalls the simulator for seconds, which the node rightly takes
-        for a dead link."""
+        """Compile (or load) PX4's position controller and the physics now: done on the first AUTO
+        mode mid-flight or the first step, a fresh install's compile stalls the simulator for
+        seconds, which the node rightly takes for a dead link."""
         st = self._ctrl.init_state(self.pos[None], np.zeros((1, 3)))
         z = np.zeros((1, 3))
         self._ctrl.step(st, self.pos[None].copy(), Reference(self.pos[None].copy(), z, z), np.zeros(1), self.v.dt_s,
                         np.zeros(1))
+        self.v.warm_up()
 
     def pilot_mode(self, t: float, mode: str):
         """The pilot flips the RC mode switch: PX4 leaves OFFBOARD at once and holds in that mode."""

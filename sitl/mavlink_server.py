@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -142,6 +143,7 @@ class SitlServer:
         self.faults = None  # a FaultInjector, when the scenario has faults
         self.boot_t0 = 0.0
         self.reboots = 0
+        self.slips = 0  # times run() fell MAX_LAG_S behind real time and slipped its clock
 
     # ------------------------------------------------------------------ I/O
     def send(self, msg):
@@ -434,6 +436,8 @@ class SitlServer:
             for data in self.faults.up.due(self.t_s):
                 self._sendto(data)
 
+    MAX_LAG_S = 0.5  # behind real time by more than this (simulated seconds), the clock slips
+
     def run(self, duration_s: float | None = None, speed: float = 1.0):
         """Real time (speed 1), faster (speed k), or as fast as the CPU allows (speed inf)."""
         wall0, sim0 = time.monotonic(), self.t_s
@@ -442,6 +446,13 @@ class SitlServer:
                 self.step()
                 continue
             target = sim0 + (time.monotonic() - wall0) * speed
+            if target - self.t_s > self.MAX_LAG_S:
+                # Stalled (overloaded, or compiling): a real vehicle's time does not jump ahead in a
+                # burst of physics, so slip the clock and go on from now.
+                print(f"sitl: {target - self.t_s:.1f} s behind real time; going on from now", file=sys.stderr)
+                self.slips += 1
+                wall0, sim0 = time.monotonic(), self.t_s
+                continue
             steps = 0
             while self.t_s < target and steps < 50:
                 self.step()

@@ -85,6 +85,11 @@ class VehicleBatch:
         self._acc = np.zeros((n, 3))
         self._soa = np.zeros((SOA_ROWS, n))  # the kernels' transposed scratch (advance)
 
+    def warm_up(self):
+        """Compile (or load) the physics kernels now, on a scratch vehicle of the same kinds of
+        arrays: cold, that takes ~10 s, which must not land in a flight's first step."""
+        VehicleBatch(self.airframe, 1, 1.0 / self.dt_s).step(1)
+
     def set_mass_scale(self, i: int, scale: float):
         self.params[i] = self.airframe.packed(scale)
 

@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -100,11 +101,14 @@ def test_node_killed_in_flight_px4_failsafe_lands_it(tmp_path):
 
 def test_dry_run_on_the_camera_flies_and_lands(tmp_path):
     # The whole product path as the README's main command runs it: a separate simulator process
-    # rendering the map, frames over TCP, MAVLink over UDP, here twice as fast as real time.
+    # rendering the map, frames over TCP, MAVLink over UDP, here twice as fast as real time, and
+    # as on a fresh install: an empty numba cache, so every kernel compiles in these processes (a
+    # kernel first compiled mid-flight once stalled the simulator past the link timeout).
     log = tmp_path / "f.csv"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"))
     out = subprocess.run(NODE + ["--sitl", "--pose", "aruco", "--speed", "2", "--trajectory", "hover",
                                  "--altitude-m", "1.5", "--duration-s", "2", "--log", str(log), "--quiet"],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=240, env=env)
     assert out.returncode == 0, out.stderr
     assert "flight: DONE" in out.stdout and "true position" in out.stdout
     true_rms_cm = float(out.stdout.split("true position: RMS ")[1].split(" cm")[0])

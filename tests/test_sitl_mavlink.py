@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from sitl.autopilot import custom_mode, decode_custom_mode
+from sitl.autopilot import Autopilot, custom_mode, decode_custom_mode
+from sitl.mavlink_server import Endpoint, SitlServer
+from sitl.physics import VehicleBatch
+from sitl.vehicle import load_airframe
 from tests.sitl_helpers import NAN, Streamer, command, free_udp_port, running_sitl, wait_for
 
 M = mavutil.mavlink
@@ -203,3 +206,23 @@ def test_garbage_and_foreign_messages_do_not_crash_it():
         assert srv.bad_packets > 0
         for _ in range(5):  # each good frame after the junk still gets through
             assert command(conn, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1) == ACK
+
+
+def test_a_stalled_simulator_slips_its_clock_instead_of_bursting(capsys):
+    # A stall (an overloaded machine, a kernel compiling) must not be made up for by a burst of
+    # physics: a real vehicle's time does not run ahead, so the clock slips and the sim goes on.
+    vb = VehicleBatch(load_airframe("clover4"), 1)
+    srv = SitlServer(Autopilot(vb), Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", free_udp_port()))
+    real_step, stalled = srv.step, []
+
+    def step():
+        if srv.t_s > 0.2 and not stalled:
+            stalled.append(1)
+            time.sleep(1.0)
+        real_step()
+    srv.step = step
+    try:
+        srv.run(duration_s=0.5, speed=1.0)
+    finally:
+        srv.close()
+    assert srv.slips == 1 and "behind real time" in capsys.readouterr().err
