@@ -14,7 +14,10 @@ The kernels take a structure of arrays (the state transposed, (17, N)) so that o
 runs over 8 vehicles at once; `physics.VehicleBatch` keeps the (N, 17) state its readers see.
 
 Rotors (PX4 quad_x order): 1 front-right, 2 rear-left, 3 front-left, 4 rear-right;
-1 and 2 spin CCW, 3 and 4 CW. Thrust pushes along -z_body.
+1 and 2 spin CCW, 3 and 4 CW. Thrust pushes along -z_body. In units of arm/sqrt(2) they
+sit at x = (1, -1, 1, -1), y = (1, -1, -1, 1), with yaw-torque signs (1, 1, -1, -1) (the
+reaction of a CCW rotor is +yaw in FRD); the torques here and PX4's mixer in inner_loop.py
+are those sums written out.
 """
 
 from __future__ import annotations
@@ -30,12 +33,6 @@ from .vehicle import P_ARM, P_CLIN, P_CQUAD, P_FAC, P_IXX, P_IYY, P_IZZ, P_KM, P
 
 N_STATE = 17
 POS, VEL, QUAT, RATES, ROTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
-
-# Rotor x, y in units of arm/sqrt(2), and yaw-torque sign (reaction of a CCW rotor is +yaw in FRD).
-ROTOR_X = np.array([1.0, -1.0, 1.0, -1.0])
-ROTOR_Y = np.array([1.0, -1.0, -1.0, 1.0])
-ROTOR_YAW = np.array([1.0, 1.0, -1.0, -1.0])
-
 
 def initial_state(n: int = 1, pos_ned_m=(0.0, 0.0, 0.0), yaw_rad: float = 0.0) -> np.ndarray:
     s = np.zeros((n, N_STATE))
@@ -137,7 +134,7 @@ def rk4_soa(S, motor_cmd, params, wind, ext_acc, alpha, dt):
         t1 = tmax * (fac * f1 * f1 + (1.0 - fac) * f1)
         t2 = tmax * (fac * f2 * f2 + (1.0 - fac) * f2)
         t3 = tmax * (fac * f3 * f3 + (1.0 - fac) * f3)
-        # rotor r at (ROTOR_X[r], ROTOR_Y[r]) arm/sqrt(2): roll from -y, pitch from x, yaw from the spin
+        # roll from -y, pitch from x, yaw from the spin (rotor positions in the module docstring)
         tq0 = d * (-t0 + t1 + t2 - t3)
         tq1 = d * (t0 - t1 + t2 - t3)
         tq2 = km * (t0 + t1 - t2 - t3)

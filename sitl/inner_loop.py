@@ -131,7 +131,7 @@ def rates_and_mix(S, D, red, mix, thrust_sp, rates_in, use_rates, armed, C, roto
         i0 = min(lim, max(-lim, C[0, i] + g[G_RR_I] * e0 * dt))
         i1 = min(lim, max(-lim, C[1, i] + g[G_PR_I] * e1 * dt))
         i2 = min(lim, max(-lim, C[2, i] + g[G_YR_I] * e2 * dt))
-        # Mixer (rotors as in dynamics.py): roll/pitch first; shift the collective to fit, then
+        # Mixer (rotor positions in dynamics.py's docstring): roll/pitch first; shift the collective to fit, then
         # yaw gets what is left.
         t = min(1.0, max(0.0, thrust_sp[i]))
         v0, v1, v2, v3 = 0.5 * (-tr + tp), 0.5 * (tr - tp), 0.5 * (tr + tp), 0.5 * (-tr - tp)

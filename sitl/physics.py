@@ -17,7 +17,7 @@ from .inner_loop import G_YAW_WEIGHT, InnerLoopGains, rates_and_mix, tilt_first,
 from .vehicle import Airframe
 
 
-SOA_ROWS = 66
+SOA_ROWS = 69
 
 
 @njit
@@ -31,7 +31,7 @@ def advance(state, q_sp, thrust_sp, rates_sp, use_rates, armed, ctrl, gains, par
     """
     S, P, W, A, M = soa[0:17], soa[17:28], soa[28:31], soa[31:34], soa[34:38]
     alpha, D, R_in, C, G = soa[38], soa[39:43], soa[43:46], soa[46:52], soa[52:56]
-    red, mix, R_out, v0 = soa[56:60], soa[60:63], soa[63:66], soa[3:6].copy()
+    red, mix, R_out, v0 = soa[56:60], soa[60:63], soa[63:66], soa[66:69]
     S[:] = state.T
     P[:] = params.T
     W[:] = wind.T
