@@ -11,7 +11,7 @@ import time
 
 from clover_stsmc.node.log import read_log
 from tests.fault_matrix import record
-from tests.sitl_helpers import free_udp_port
+from clover_stsmc.node.run import UdpPorts
 
 NODE = [sys.executable, "-m", "clover_stsmc", "fly"]
 
@@ -47,7 +47,9 @@ def test_dry_run_sigint_mid_flight_lands_then_exits_0(tmp_path):
 
 
 def test_node_killed_in_flight_px4_failsafe_lands_it(tmp_path):
-    node_port, truth_port = free_udp_port(), free_udp_port()
+    ports = UdpPorts(2)
+    node_port, truth_port = ports.ports
+    ports.release()
     truth = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     truth.bind(("127.0.0.1", truth_port))
     truth.settimeout(0.5)

@@ -65,6 +65,25 @@ def free_udp_port() -> int:
     return free_port(socket.SOCK_DGRAM)
 
 
+class UdpPorts:
+    """n distinct free loopback UDP ports, held bound until release(): a socket binding port 0
+    meanwhile (our own simulator's, its camera's) cannot be handed one of them, nor can two be
+    the same. Release just before the real receivers bind."""
+
+    def __init__(self, n: int):
+        self._socks = []
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            self._socks.append(s)
+        self.ports = [s.getsockname()[1] for s in self._socks]
+
+    def release(self):
+        for s in self._socks:
+            s.close()
+        self._socks = []
+
+
 def make_pose(cfg: Config, link: Link, truth_port: int | None, clock=None, camera_spec: str | None = None):
     kind = cfg.node.pose
     if kind == "mavlink":
@@ -107,7 +126,8 @@ def fly(cfg: Config, mission: Mission, clock, log_path: Path, controller: str | 
 def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | None = None, quiet: bool = False,
             scenario: str | None = None, speed: float = 1.0, paper_disturbance: bool = False) -> FlightResult:
     """Start the simulated PX4 as its own process on free loopback ports and fly against it."""
-    node_port, truth_port = free_udp_port(), free_udp_port()
+    ports = UdpPorts(2)
+    node_port, truth_port = ports.ports
     cmd = [sys.executable, "-m", "sitl", "--bind", "127.0.0.1:0", "--remote", f"127.0.0.1:{node_port}",
            "--truth-port", str(truth_port), "--speed", str(speed)]
     if scenario:
@@ -132,6 +152,7 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         time.sleep(0.2)
         if proc.poll() is not None:
             raise UserError(f"the simulator did not start: {proc.stderr.read().strip()}")
+        ports.release()
         clock = MonotonicClock(speed)
         if cfg.node.pose == "sitl":
             return fly(cfg, mission, clock, log_path, controller, quiet, truth_port, camera_spec=camera_spec)
@@ -142,6 +163,7 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
             rec.close()
         return score_against_truth(result, rec.samples)
     finally:
+        ports.release()
         proc.terminate()
         try:
             proc.wait(timeout=5)
@@ -162,7 +184,8 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     from sitl.vehicle import load_airframe
 
     sc = scenario or Scenario()
-    node_port, truth_port = free_udp_port(), free_udp_port()
+    ports = UdpPorts(2)
+    node_port, truth_port = ports.ports
     vb = VehicleBatch(load_airframe(sc.airframe), 1, sc.rate_hz, disturbance=sc.disturbance, seed=sc.seed)
     camera_spec = None
     map_path = None
@@ -199,6 +222,7 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
                 on_step(srv)
 
     cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{node_port}"))
+    ports.release()
     try:
         result = fly(cfg, mission, VirtualClock(0.0, advance), log_path, controller, quiet, truth_port,
                      camera_spec=camera_spec)
