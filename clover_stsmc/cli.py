@@ -202,8 +202,8 @@ def _cmd_fly(args) -> int:
     else:
         if cfg.node.pose == "sitl":
             raise UserError("--pose sitl reads the simulator's ground truth: use it with --sitl")
-        result = run.fly(cfg, mission, __import__("clover_stsmc.clock", fromlist=["MonotonicClock"]).MonotonicClock(),
-                         log_path, controller, args.quiet)
+        from .clock import MonotonicClock
+        result = run.fly(cfg, mission, MonotonicClock(), log_path, controller, args.quiet)
     figs = []
     if args.out is not None:
         from .plot import plot_log

@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import math
+import socket
+import struct
+import threading
 import time
 from typing import Callable, Protocol
+
+# What sitl publishes after every physics step on --clock-port: magic, simulated seconds.
+SIM_CLOCK_PACKET = "!4sd"
+SIM_CLOCK_MAGIC = b"CLK1"
 
 
 class Clock(Protocol):
@@ -43,3 +51,95 @@ class VirtualClock:
             if self.on_advance is not None:
                 self.on_advance(t_s)
             self._t = t_s
+
+
+class SimClock:
+    """A dry run's clock: the simulator's own time, as it publishes it after every physics step
+    (ROS's use_sim_time, over UDP).
+
+    A wall clock sped up k times assumes the simulator keeps exactly k times real time. On a busy
+    laptop it does not: it falls behind, and every frame and setpoint then carries a hidden delay
+    the size of its lag (up to half a second; a hover went from 1.8 to 37 cm RMS). Following the
+    simulator's time, the node waits for a late simulator instead, and the flight it sees is the
+    one a vehicle would give, only slower.
+
+    Between packets the clock runs on at `speed`, at most LEAD_S past the last simulated time. A
+    simulator silent for STALL_S of wall time (dead, or killed) no longer holds it back, so the
+    node's link watchdogs still fire. Node time = simulated time + a fixed offset (the node's
+    time before the first packet, so the clock never steps back).
+    """
+
+    LEAD_S = 0.01
+    STALL_S = 1.0
+
+    def __init__(self, port: int, speed: float = 1.0, host: str = "127.0.0.1"):
+        self.speed = speed
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self._cond = threading.Condition()
+        self._t0_wall = time.monotonic()
+        self._sim_s: float | None = None  # last simulated time received
+        self._sim_wall = 0.0  # time.monotonic() at its arrival
+        self.offset_s = 0.0  # node time - simulated time
+        self._last = 0.0
+        self.packets = 0
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="sim-clock", daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        size = struct.calcsize(SIM_CLOCK_PACKET)
+        while not self._stop:
+            try:
+                data = self.sock.recv(64)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            if len(data) != size:
+                continue
+            magic, t_sim = struct.unpack(SIM_CLOCK_PACKET, data)
+            if magic != SIM_CLOCK_MAGIC or not math.isfinite(t_sim):
+                continue
+            with self._cond:
+                if self._sim_s is None:
+                    self.offset_s = self._now_locked() - t_sim
+                if self._sim_s is None or t_sim > self._sim_s:
+                    self._sim_s, self._sim_wall = t_sim, time.monotonic()
+                    self.packets += 1
+                self._cond.notify_all()
+
+    def _now_locked(self) -> float:
+        wall = time.monotonic()
+        if self._sim_s is None:
+            t = (wall - self._t0_wall) * self.speed
+        else:
+            ahead = (wall - self._sim_wall) * self.speed
+            stall = self.STALL_S * self.speed
+            lead = min(ahead, self.LEAD_S) if ahead < stall else self.LEAD_S + ahead - stall
+            t = self._sim_s + self.offset_s + lead
+        self._last = max(self._last, t)
+        return self._last
+
+    def now(self) -> float:
+        with self._cond:
+            return self._now_locked()
+
+    def to_node(self, t_sim_s: float) -> float:
+        """A simulated time (the simulator's own stamps) on this clock."""
+        return t_sim_s + self.offset_s
+
+    def sleep_until(self, t_s: float) -> None:
+        with self._cond:
+            while True:
+                dt = t_s - self._now_locked()
+                if dt <= 0:
+                    return
+                self._cond.wait(timeout=max(dt / self.speed, 5e-4))
+
+    def close(self):
+        self._stop = True
+        self._thread.join(timeout=1.0)
+        self.sock.close()

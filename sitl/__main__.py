@@ -18,6 +18,8 @@ def build_parser(prog: str = "python -m sitl") -> argparse.ArgumentParser:
     p.add_argument("--bind", default=None, help="HOST:PORT to bind (default 127.0.0.1:14580+i)")
     p.add_argument("--remote", default=None, help="HOST:PORT to send to (default 127.0.0.1:14540+i)")
     p.add_argument("--truth-port", type=int, default=None, help="send ground truth as JSON lines to this UDP port")
+    p.add_argument("--clock-port", type=int, default=None,
+                   help="send the simulated time after every step to this UDP port (for a client on sim time)")
     p.add_argument("--speed", default="1", help="1 = real time, k = k times faster, max = lockstep as fast as possible")
     p.add_argument("--duration-s", type=float, default=None)
     p.add_argument("--paper-disturbance", action="store_true", help="add the paper's (0.6, 0.4, 0.2) sin t")
@@ -63,13 +65,15 @@ def make_server(args):
     except ValueError:
         raise UserError("--bind and --remote take HOST:PORT, e.g. 127.0.0.1:14580")
     truth = Endpoint("127.0.0.1", args.truth_port) if args.truth_port else None
+    clock = Endpoint("127.0.0.1", args.clock_port) if args.clock_port else None
     try:
         key = None
         if args.signing_key:
             from clover_stsmc.signing import load_key
             key = load_key(args.signing_key)
         srv = SitlServer(ap, bind, remote, truth, position_noise_m=sc.position_noise_m,
-                         attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed, signing_key=key)
+                         attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed, signing_key=key,
+                         clock=clock)
         map_path = args.map or sc.map
         if map_path:
             from .camera import make_camera_server

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import socket
+import struct
 import sys
 import time
 from collections import deque
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from clover_stsmc.clock import SIM_CLOCK_MAGIC, SIM_CLOCK_PACKET
 from clover_stsmc.geometry import quat_to_euler, quat_to_rotmat
 
 from .autopilot import ACCEPTED, FORCE_MAGIC, UNSUPPORTED, AttitudeTarget, Autopilot, PositionTarget, _given, custom_mode
@@ -106,7 +108,8 @@ class SitlServer:
     def __init__(self, autopilot: Autopilot, bind: Endpoint = Endpoint("127.0.0.1", 14580),
                  remote: Endpoint = Endpoint("127.0.0.1", 14540), truth: Endpoint | None = None,
                  system_id: int = 1, component_id: int = 1, position_noise_m: float = 0.0,
-                 attitude_noise_rad: float = 0.0, seed: int = 0, signing_key: bytes | None = None):
+                 attitude_noise_rad: float = 0.0, seed: int = 0, signing_key: bytes | None = None,
+                 clock: Endpoint | None = None):
         self.ap, self.v = autopilot, autopilot.v
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((bind.host, bind.port))
@@ -114,6 +117,9 @@ class SitlServer:
         self.bind = Endpoint(*self.sock.getsockname())
         self.remote = (remote.host, remote.port)
         self.truth = (truth.host, truth.port) if truth else None
+        # Where the simulated time goes after every step, for a client that follows it
+        # (clover_stsmc.clock.SimClock); such a client waits for us, so we never catch up in bursts.
+        self.clock = (clock.host, clock.port) if clock else None
         self.mav = M.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
         if signing_key is not None:
@@ -143,7 +149,9 @@ class SitlServer:
         self.faults = None  # a FaultInjector, when the scenario has faults
         self.boot_t0 = 0.0
         self.reboots = 0
-        self.slips = 0  # times run() fell MAX_LAG_S behind real time and slipped its clock
+        self.slips = 0  # times run() fell behind real time and slipped its clock
+        self.slipped_s = 0.0  # simulated seconds that slipped
+        self.speed_achieved = None  # simulated / wall seconds over the last run()
 
     # ------------------------------------------------------------------ I/O
     def send(self, msg):
@@ -432,33 +440,52 @@ class SitlServer:
         if self.ap.armed:
             self.battery_used_mah += self._battery()[1] * self.v.dt_s / 3.6
         self.publish()
+        if self.clock is not None:
+            try:
+                self.sock.sendto(struct.pack(SIM_CLOCK_PACKET, SIM_CLOCK_MAGIC, self.t_s), self.clock)
+            except OSError:
+                pass
         if self.faults is not None:
             for data in self.faults.up.due(self.t_s):
                 self._sendto(data)
 
     MAX_LAG_S = 0.5  # behind real time by more than this (simulated seconds), the clock slips
+    FOLLOWED_MAX_LAG_S = 0.02  # the same, when a client follows our clock (two control periods)
 
     def run(self, duration_s: float | None = None, speed: float = 1.0):
         """Real time (speed 1), faster (speed k), or as fast as the CPU allows (speed inf)."""
         wall0, sim0 = time.monotonic(), self.t_s
-        while self.running and (duration_s is None or self.t_s - sim0 < duration_s):
-            if math.isinf(speed):
-                self.step()
-                continue
-            target = sim0 + (time.monotonic() - wall0) * speed
-            if target - self.t_s > self.MAX_LAG_S:
-                # Stalled (overloaded, or compiling): a real vehicle's time does not jump ahead in a
-                # burst of physics, so slip the clock and go on from now.
-                print(f"sitl: {target - self.t_s:.1f} s behind real time; going on from now", file=sys.stderr)
-                self.slips += 1
-                wall0, sim0 = time.monotonic(), self.t_s
-                continue
-            steps = 0
-            while self.t_s < target and steps < 50:
-                self.step()
-                steps += 1
-            if steps == 0:
-                time.sleep(min(self.v.dt_s / speed, max(0.0, (self.t_s - target) / speed)))
+        start_wall, start_sim = wall0, sim0
+        max_lag_s = self.FOLLOWED_MAX_LAG_S if self.clock is not None else self.MAX_LAG_S
+        try:
+            while self.running and (duration_s is None or self.t_s - start_sim < duration_s):
+                if math.isinf(speed):
+                    self.step()
+                    continue
+                target = sim0 + (time.monotonic() - wall0) * speed
+                lag = target - self.t_s
+                if lag > max_lag_s:
+                    # Stalled (overloaded, or compiling): a real vehicle's time does not jump ahead
+                    # in a burst of physics, so slip the clock and go on from now.
+                    if lag > self.MAX_LAG_S:
+                        print(f"sitl: {lag:.1f} s behind real time; going on from now", file=sys.stderr)
+                    self.slips += 1
+                    self.slipped_s += lag
+                    wall0, sim0 = time.monotonic(), self.t_s
+                    continue
+                steps = 0
+                while self.t_s < target and steps < 50:
+                    self.step()
+                    steps += 1
+                if steps == 0:
+                    time.sleep(min(self.v.dt_s / speed, max(0.0, (self.t_s - target) / speed)))
+        finally:
+            wall_s = time.monotonic() - start_wall
+            if not math.isinf(speed) and wall_s > 1.0:
+                self.speed_achieved = (self.t_s - start_sim) / wall_s
+                if self.speed_achieved < 0.9 * speed:
+                    print(f"sitl: ran at {self.speed_achieved:.2f}x real time, not {speed:g}x: the machine was "
+                          f"busy ({self.slips} slips)", file=sys.stderr)
 
     def _truth_at(self, t_s: float):
         best = None

@@ -3,6 +3,7 @@ lockstep run on a virtual clock (node and simulator stepped together, faster tha
 
 from __future__ import annotations
 
+import signal
 import socket
 import subprocess
 import sys
@@ -10,7 +11,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from ..clock import MonotonicClock, VirtualClock
+from ..clock import SimClock, VirtualClock
 from ..config import Config
 from ..errors import UserError
 from .flight import FlightResult, Node
@@ -125,11 +126,14 @@ def fly(cfg: Config, mission: Mission, clock, log_path: Path, controller: str | 
 
 def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | None = None, quiet: bool = False,
             scenario: str | None = None, speed: float = 1.0, paper_disturbance: bool = False) -> FlightResult:
-    """Start the simulated PX4 as its own process on free loopback ports and fly against it."""
-    ports = UdpPorts(2)
-    node_port, truth_port = ports.ports
+    """Start the simulated PX4 as its own process on free loopback ports and fly against it, on
+    the simulator's clock (see SimClock): a busy machine makes the dry run slower, not worse."""
+    import tempfile
+
+    ports = UdpPorts(3)
+    node_port, truth_port, clock_port = ports.ports
     cmd = [sys.executable, "-m", "sitl", "--bind", "127.0.0.1:0", "--remote", f"127.0.0.1:{node_port}",
-           "--truth-port", str(truth_port), "--speed", str(speed)]
+           "--truth-port", str(truth_port), "--clock-port", str(clock_port), "--speed", str(speed)]
     if scenario:
         cmd += ["--scenario", scenario]
     if paper_disturbance:
@@ -145,23 +149,28 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         if cfg.vision.camera_info:
             cmd += ["--camera-info", cfg.vision.camera_info]
         camera_spec = f"sitl:127.0.0.1:{cam_port}"
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # The simulator's stderr goes to a file, not an unread pipe (which, once full, would stall it);
+    # what it said is passed on when the flight is over.
+    sim_err = tempfile.TemporaryFile(mode="w+")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=sim_err, text=True)
+    clock = None
     try:
         cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{node_port}",
                                         preflight_timeout_s=max(cfg.node.preflight_timeout_s, 60.0)))
         time.sleep(0.2)
         if proc.poll() is not None:
-            raise UserError(f"the simulator did not start: {proc.stderr.read().strip()}")
+            sim_err.seek(0)
+            raise UserError(f"the simulator did not start: {sim_err.read().strip()}")
         ports.release()
-        clock = MonotonicClock(speed)
+        clock = SimClock(clock_port, speed)
         if cfg.node.pose == "sitl":
             return fly(cfg, mission, clock, log_path, controller, quiet, truth_port, camera_spec=camera_spec)
-        rec = TruthRecorder(truth_port, clock)
+        rec = TruthRecorder(truth_port)
         try:
             result = fly(cfg, mission, clock, log_path, controller, quiet, None, camera_spec=camera_spec)
         finally:
             rec.close()
-        return score_against_truth(result, rec.samples)
+        return score_against_truth(result, [(clock.to_node(t), p) for t, p in rec.samples])
     finally:
         ports.release()
         proc.terminate()
@@ -169,6 +178,16 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             proc.kill()
+        if clock is not None:
+            clock.close()
+        sim_err.seek(0)
+        lines = sim_err.read().strip().splitlines()
+        sim_err.close()
+        for line in lines:
+            if line.startswith("sitl:"):
+                print(line, file=sys.stderr)
+        if proc.returncode not in (0, -signal.SIGTERM, None) and lines:
+            print(f"sitl: exited with code {proc.returncode}: {lines[-1]}", file=sys.stderr)
 
 
 def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | None = None, quiet: bool = True,
@@ -235,13 +254,12 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
 
 class TruthRecorder:
     """The simulator's ground truth, kept beside the flight only to score it afterwards (the
-    node never sees it): stamped on arrival with the node's clock, like the log's rows."""
+    node never sees it): (simulated time, position) as the simulator stamped them."""
 
-    def __init__(self, port: int, clock):
+    def __init__(self, port: int):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.2)
-        self.clock = clock
         self.samples: list = []
         self._stop = False
         import threading
@@ -260,8 +278,9 @@ class TruthRecorder:
             except OSError:
                 return
             try:
-                self.samples.append((self.clock.now(), json.loads(data)["pos_ned_m"]))
-            except (ValueError, KeyError):
+                rec = json.loads(data)
+                self.samples.append((float(rec["t_s"]), rec["pos_ned_m"]))
+            except (ValueError, KeyError, TypeError):
                 continue
 
     def close(self):
