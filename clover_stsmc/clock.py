@@ -9,7 +9,8 @@ import threading
 import time
 from typing import Callable, Protocol
 
-# What sitl publishes after every physics step on --clock-port: magic, simulated seconds.
+# What sitl publishes after every physics step on --clock-port: magic, simulated seconds
+# (sitl.mavlink_server.CLOCK_PACKET: the wire format, written out on both sides).
 SIM_CLOCK_PACKET = "!4sd"
 SIM_CLOCK_MAGIC = b"CLK1"
 

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from clover_stsmc.clock import SIM_CLOCK_MAGIC, SIM_CLOCK_PACKET
 from clover_stsmc.geometry import quat_to_euler, quat_to_rotmat
 
 from .autopilot import ACCEPTED, FORCE_MAGIC, UNSUPPORTED, AttitudeTarget, Autopilot, PositionTarget, _given, custom_mode
@@ -102,6 +101,11 @@ class Endpoint:
     def parse(text: str, default_host: str = "127.0.0.1") -> "Endpoint":
         host, _, port = text.rpartition(":")
         return Endpoint(host or default_host, int(port))
+
+
+# What goes to --clock-port after every physics step: magic, simulated seconds. The wire format,
+# written out on both sides like the camera's frames (clover_stsmc.clock reads it).
+CLOCK_PACKET, CLOCK_MAGIC = "!4sd", b"CLK1"
 
 
 class SitlServer:
@@ -442,7 +446,7 @@ class SitlServer:
         self.publish()
         if self.clock is not None:
             try:
-                self.sock.sendto(struct.pack(SIM_CLOCK_PACKET, SIM_CLOCK_MAGIC, self.t_s), self.clock)
+                self.sock.sendto(struct.pack(CLOCK_PACKET, CLOCK_MAGIC, self.t_s), self.clock)
             except OSError:
                 pass
         if self.faults is not None:
