@@ -60,7 +60,8 @@ class SimClock:
 
     A wall clock sped up k times assumes the simulator keeps exactly k times real time. On a busy
     laptop it does not: it falls behind, and every frame and setpoint then carries a hidden delay
-    the size of its lag (up to half a second; a hover went from 1.8 to 37 cm RMS). Following the
+    the size of its lag (up to half a second: a 2 s camera hover, 1.8 cm RMS on an idle machine,
+    went up to 37 cm beside two busy loops; 2.0-2.3 cm on this clock). Following the
     simulator's time, the node waits for a late simulator instead, and the flight it sees is the
     one a vehicle would give, only slower.
 

@@ -122,7 +122,8 @@ class SitlServer:
         self.remote = (remote.host, remote.port)
         self.truth = (truth.host, truth.port) if truth else None
         # Where the simulated time goes after every step, for a client that follows it
-        # (clover_stsmc.clock.SimClock); such a client waits for us, so we never catch up in bursts.
+        # (clover_stsmc.clock.SimClock). Such a client waits for us when we are late, so run() slips
+        # after FOLLOWED_MAX_LAG_S rather than catching up in a burst it would feel as delay.
         self.clock = (clock.host, clock.port) if clock else None
         self.mav = M.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True

@@ -95,4 +95,21 @@ class Streamer:
         self.th.join(timeout=2)
 
 
+def run_with_one_stall(srv, at_s: float, stall_s: float, duration_s: float, speed: float = 1.0):
+    """srv.run() in real time, with one step taking stall_s of wall time once the clock passes
+    at_s (an overloaded machine, a kernel compiling)."""
+    real_step, stalled = srv.step, []
+
+    def step():
+        if srv.t_s > at_s and not stalled:
+            stalled.append(1)
+            time.sleep(stall_s)
+        real_step()
+    srv.step = step
+    try:
+        srv.run(duration_s=duration_s, speed=speed)
+    finally:
+        srv.close()
+
+
 NAN = math.nan

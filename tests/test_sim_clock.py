@@ -10,7 +10,7 @@ from sitl.autopilot import Autopilot
 from sitl.mavlink_server import Endpoint, SitlServer
 from sitl.physics import VehicleBatch
 from sitl.vehicle import load_airframe
-from tests.sitl_helpers import free_udp_port
+from tests.sitl_helpers import free_udp_port, run_with_one_stall
 
 
 def _sender(port):
@@ -75,17 +75,6 @@ def test_a_followed_simulator_slips_rather_than_catching_up_in_a_burst(capsys):
     # physics to catch up is not: setpoints sent during it arrive late. So a stall of 60 ms slips.
     srv = SitlServer(Autopilot(VehicleBatch(load_airframe("clover4"), 1)), Endpoint("127.0.0.1", 0),
                      Endpoint("127.0.0.1", free_udp_port()), clock=Endpoint("127.0.0.1", free_udp_port()))
-    real_step, stalled = srv.step, []
-
-    def step():
-        if srv.t_s > 0.1 and not stalled:
-            stalled.append(1)
-            time.sleep(0.06)
-        real_step()
-    srv.step = step
-    try:
-        srv.run(duration_s=0.3, speed=1.0)
-    finally:
-        srv.close()
+    run_with_one_stall(srv, at_s=0.1, stall_s=0.06, duration_s=0.3)
     assert srv.slips >= 1 and srv.slipped_s >= 0.04
     assert "behind real time" not in capsys.readouterr().err  # under MAX_LAG_S: not worth a line

@@ -12,7 +12,7 @@ from sitl.autopilot import Autopilot, custom_mode, decode_custom_mode
 from sitl.mavlink_server import Endpoint, SitlServer
 from sitl.physics import VehicleBatch
 from sitl.vehicle import load_airframe
-from tests.sitl_helpers import NAN, Streamer, command, free_udp_port, running_sitl, wait_for
+from tests.sitl_helpers import NAN, Streamer, command, free_udp_port, run_with_one_stall, running_sitl, wait_for
 
 M = mavutil.mavlink
 ACK = M.MAV_RESULT_ACCEPTED
@@ -213,16 +213,5 @@ def test_a_stalled_simulator_slips_its_clock_instead_of_bursting(capsys):
     # physics: a real vehicle's time does not run ahead, so the clock slips and the sim goes on.
     vb = VehicleBatch(load_airframe("clover4"), 1)
     srv = SitlServer(Autopilot(vb), Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", free_udp_port()))
-    real_step, stalled = srv.step, []
-
-    def step():
-        if srv.t_s > 0.2 and not stalled:
-            stalled.append(1)
-            time.sleep(1.0)
-        real_step()
-    srv.step = step
-    try:
-        srv.run(duration_s=0.5, speed=1.0)
-    finally:
-        srv.close()
+    run_with_one_stall(srv, at_s=0.2, stall_s=1.0, duration_s=0.5)
     assert srv.slips == 1 and "behind real time" in capsys.readouterr().err
