@@ -9,6 +9,51 @@ runs as ordinary Python, slower and equal to rounding (a campaign flight agrees 
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+CACHE_VERSIONS_KEPT = 3
+
+
+def source_key(roots=None) -> str:
+    """A digest of every source file of the two packages (path, size, time stamp)."""
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha1()
+    for root in roots or (here, here.parent / "sitl"):
+        for p in sorted(root.rglob("*.py")):
+            st = p.stat()
+            h.update(f"{p}:{st.st_size}:{st.st_mtime_ns};".encode())
+    return h.hexdigest()[:16]
+
+
+def _use_source_keyed_cache():
+    # numba keys a cached kernel by its own file's time stamp only, so after an edit to a kernel
+    # another file calls (the inner loop from the physics), an editable install ran the old code.
+    # One cache folder per state of the sources cannot go stale; the newest few are kept.
+    import numba
+
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return  # the user's choice (the fresh-install test sets an empty one)
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "clover-stsmc" / "numba"
+    folder = base / source_key()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        os.utime(folder)
+        probe = folder / ".writable"
+        probe.touch()
+    except OSError:
+        return  # not writable (a read-only home): numba's default, beside the sources
+    numba.config.CACHE_DIR = str(folder)
+    try:
+        old = sorted((d for d in base.iterdir() if d.is_dir()), key=lambda d: d.stat().st_mtime, reverse=True)
+        for d in old[CACHE_VERSIONS_KEPT:]:
+            shutil.rmtree(d, ignore_errors=True)
+    except OSError:
+        pass
+
+
 try:
     import llvmlite.binding as _llvm
     from numba import njit as _numba_njit
@@ -32,6 +77,7 @@ try:
             return _numba_njit(**kwargs)(args[0])
         return _numba_njit(*args, **kwargs)
 
+    _use_source_keyed_cache()
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only where numba is missing
 
