@@ -11,7 +11,7 @@ import time
 
 from clover_stsmc.node.log import read_log
 from tests.fault_matrix import record
-from clover_stsmc.node.run import UdpPorts
+from clover_stsmc.node.run import UdpPorts, sitl_command
 
 NODE = [sys.executable, "-m", "clover_stsmc", "fly"]
 
@@ -118,3 +118,17 @@ def test_dry_run_on_the_camera_flies_and_lands(tmp_path):
     assert "flight: DONE" in out.stdout and "true position" in out.stdout, said
     true_rms_cm = float(out.stdout.split("true position: RMS ")[1].split(" cm")[0])
     assert true_rms_cm < 4.0, said
+
+
+def test_the_dry_run_starts_its_own_sitl_even_beside_a_stale_one(tmp_path):
+    # `python -m sitl` looks in the current folder first: run from a folder holding another
+    # version's sitl/ (an old checkout), it would start that one.
+    stale = tmp_path / "sitl"
+    stale.mkdir()
+    (stale / "__init__.py").write_text("")
+    (stale / "__main__.py").write_text("import sys\nprint('stale sitl', file=sys.stderr)\nsys.exit(2)\n")
+    plain = subprocess.run([sys.executable, "-m", "sitl", "--help"], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=60)
+    assert "stale sitl" in plain.stderr  # the hazard is real
+    ours = subprocess.run(sitl_command() + ["--help"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert ours.returncode == 0 and "--clock-port" in ours.stdout, ours.stderr

@@ -124,6 +124,17 @@ def fly(cfg: Config, mission: Mission, clock, log_path: Path, controller: str | 
         link.close()
 
 
+def sitl_command() -> list[str]:
+    """`python -m sitl`, but of the sitl package this node imports: -m looks in the current
+    folder first, and a stale checkout there (a `sitl/` of another version) once answered
+    "unrecognized arguments" to a fresh install."""
+    import importlib.util
+
+    root = str(Path(importlib.util.find_spec("sitl").origin).resolve().parent.parent)
+    return [sys.executable, "-c", "import sys; sys.path.insert(0, sys.argv.pop(1)); "
+            "from sitl.__main__ import main; sys.exit(main())", root]
+
+
 def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | None = None, quiet: bool = False,
             scenario: str | None = None, speed: float = 1.0, paper_disturbance: bool = False) -> FlightResult:
     """Start the simulated PX4 as its own process on free loopback ports and fly against it, on
@@ -132,7 +143,7 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
 
     ports = UdpPorts(3)
     node_port, truth_port, clock_port = ports.ports
-    cmd = [sys.executable, "-m", "sitl", "--bind", "127.0.0.1:0", "--remote", f"127.0.0.1:{node_port}",
+    cmd = sitl_command() + ["--bind", "127.0.0.1:0", "--remote", f"127.0.0.1:{node_port}",
            "--truth-port", str(truth_port), "--clock-port", str(clock_port), "--speed", str(speed)]
     if scenario:
         cmd += ["--scenario", scenario]
@@ -160,7 +171,9 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         time.sleep(0.2)
         if proc.poll() is not None:
             sim_err.seek(0)
-            raise UserError(f"the simulator did not start: {sim_err.read().strip()}")
+            said = sim_err.read().strip().splitlines() or ["(nothing on stderr)"]
+            sim_err.truncate(0)  # said here, not again below
+            raise UserError(f"the simulator did not start: {said[-1]}")
         ports.release()
         clock = SimClock(clock_port, speed)
         if cfg.node.pose == "sitl":
