@@ -144,7 +144,7 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
     ports = UdpPorts(3)
     node_port, truth_port, clock_port = ports.ports
     cmd = sitl_command() + ["--bind", "127.0.0.1:0", "--remote", f"127.0.0.1:{node_port}",
-           "--truth-port", str(truth_port), "--clock-port", str(clock_port), "--speed", str(speed)]
+                            "--truth-port", str(truth_port), "--clock-port", str(clock_port), "--speed", str(speed)]
     if scenario:
         cmd += ["--scenario", scenario]
     if paper_disturbance:
