@@ -14,17 +14,19 @@ import os
 import shutil
 from pathlib import Path
 
-CACHE_VERSIONS_KEPT = 3
+CACHE_VERSIONS_KEPT = 8  # ~2.5 MB each; a developer's CI clones each make one
 
 
 def source_key(roots=None) -> str:
-    """A digest of every source file of the two packages (path, size, time stamp)."""
+    """A digest of the source files that hold kernels (path, size, time stamp), in both packages.
+    Only those: an edit to the CLI or a test then costs no recompilation."""
     here = Path(__file__).resolve().parent
     h = hashlib.sha1()
     for root in roots or (here, here.parent / "sitl"):
         for p in sorted(root.rglob("*.py")):
             st = p.stat()
-            h.update(f"{p}:{st.st_size}:{st.st_mtime_ns};".encode())
+            if b"njit" in p.read_bytes():
+                h.update(f"{p}:{st.st_size}:{st.st_mtime_ns};".encode())
     return h.hexdigest()[:16]
 
 

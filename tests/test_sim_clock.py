@@ -27,7 +27,6 @@ def _wait(cond, timeout_s=2.0):
 
 def test_the_clock_waits_for_a_late_simulator_and_runs_on_without_a_dead_one():
     clock = SimClock(0, speed=1.0)
-    clock.STALL_S = 0.3
     send = _sender(clock.port)
     try:
         send(1.0)
