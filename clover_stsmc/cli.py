@@ -140,6 +140,9 @@ def _add_fly(sub):
     p.add_argument("--sitl-scenario", default=None, help="simulator scenario YAML for --sitl")
     p.add_argument("--paper-disturbance", action="store_true", help="--sitl: add the paper's (0.6, 0.4, 0.2) sin t")
     p.add_argument("--speed", default="1", help="--sitl: 1 real time, k faster, max = in-process lockstep")
+    p.add_argument("--sim-clock", type=bounded(int, 1, 65535), default=None, metavar="PORT",
+                   help="fly on a simulator's clock (clover-stsmc sitl --clock-port PORT) instead of the wall "
+                        "clock; for a simulator started by hand (--sitl does this itself)")
     p.add_argument("--log", type=Path, default=None, help="flight log CSV (default flight-logs/flight-DATE.csv)")
     p.add_argument("--out", type=Path, default=None, help="write the figures of the flight here")
     p.add_argument("--quiet", action="store_true")
@@ -184,6 +187,8 @@ def _cmd_fly(args) -> int:
             altitude_m=args.altitude_m, duration_s=args.duration_s).items() if v is not None})
     log_path = args.log or run.default_log_path(cfg)
     controller = cfg.control.controller
+    if args.sitl and args.sim_clock is not None:
+        raise UserError("--sim-clock is for a simulator started by hand; --sitl runs on its simulator's clock already")
     if args.sitl:
         if args.speed == "max":
             from sitl.scenario import load_scenario
@@ -202,8 +207,20 @@ def _cmd_fly(args) -> int:
     else:
         if cfg.node.pose == "sitl":
             raise UserError("--pose sitl reads the simulator's ground truth: use it with --sitl")
-        from .clock import MonotonicClock
-        result = run.fly(cfg, mission, MonotonicClock(), log_path, controller, args.quiet)
+        from .clock import MonotonicClock, SimClock
+        if args.sim_clock is None:
+            clock = MonotonicClock()
+        else:
+            try:
+                clock = SimClock(args.sim_clock)
+            except OSError as exc:
+                raise UserError(f"--sim-clock: cannot listen on UDP port {args.sim_clock} ({exc.strerror}); "
+                                f"give the port the simulator's --clock-port sends to")
+        try:
+            result = run.fly(cfg, mission, clock, log_path, controller, args.quiet)
+        finally:
+            if args.sim_clock is not None:
+                clock.close()
     figs = []
     if args.out is not None:
         from .plot import plot_log

@@ -65,9 +65,9 @@ class SimClock:
     simulator's time, the node waits for a late simulator instead, and the flight it sees is the
     one a vehicle would give, only slower.
 
-    Between packets the clock runs on at `speed`, at most LEAD_S past the last simulated time. A
-    simulator silent for STALL_S of wall time (dead, or killed) no longer holds it back, so the
-    node's link watchdogs still fire. Node time = simulated time + a fixed offset (the node's
+    Between packets the clock runs on at the simulator's measured rate (`speed` until known), at
+    most LEAD_S past the last simulated time. A simulator silent for STALL_S of wall time (dead,
+    or killed) no longer holds it back, so the node's link watchdogs still fire. Node time = simulated time + a fixed offset (the node's
     time before the first packet, so the clock never steps back).
     """
 
@@ -87,6 +87,8 @@ class SimClock:
         self.offset_s = 0.0  # node time - simulated time
         self._last = 0.0
         self.packets = 0
+        self.rate = speed  # simulated seconds per wall second, measured once packets come
+        self._anchor = None
         self._stop = False
         self._thread = threading.Thread(target=self._run, name="sim-clock", daemon=True)
         self._thread.start()
@@ -106,21 +108,34 @@ class SimClock:
             if magic != SIM_CLOCK_MAGIC or not math.isfinite(t_sim):
                 continue
             with self._cond:
+                wall = time.monotonic()
                 if self._sim_s is None:
                     self.offset_s = self._now_locked() - t_sim
                 if self._sim_s is None or t_sim > self._sim_s:
-                    self._sim_s, self._sim_wall = t_sim, time.monotonic()
+                    self._sim_s, self._sim_wall = t_sim, wall
                     self.packets += 1
+                    self._measure_rate(t_sim, wall)
                 self._cond.notify_all()
+
+    def _measure_rate(self, t_sim: float, wall: float):
+        # A simulator started by hand does not say how fast it runs: between its packets the clock
+        # runs at the rate it showed over the last 50 ms (or more).
+        if self._anchor is None:
+            self._anchor = (t_sim, wall)
+        elif wall - self._anchor[1] >= 0.05:
+            self.rate = min(max((t_sim - self._anchor[0]) / (wall - self._anchor[1]), 0.01), 1000.0)
+            self._anchor = (t_sim, wall)
 
     def _now_locked(self) -> float:
         wall = time.monotonic()
         if self._sim_s is None:
             t = (wall - self._t0_wall) * self.speed
         else:
-            ahead = (wall - self._sim_wall) * self.speed
-            stall = self.STALL_S * self.speed
-            lead = min(ahead, self.LEAD_S) if ahead < stall else self.LEAD_S + ahead - stall
+            silent_s = wall - self._sim_wall
+            if silent_s < self.STALL_S:
+                lead = min(silent_s * self.rate, self.LEAD_S)
+            else:  # a dead simulator: run on at the speed we were given
+                lead = self.LEAD_S + (silent_s - self.STALL_S) * self.speed
             t = self._sim_s + self.offset_s + lead
         self._last = max(self._last, t)
         return self._last
@@ -139,7 +154,7 @@ class SimClock:
                 dt = t_s - self._now_locked()
                 if dt <= 0:
                     return
-                self._cond.wait(timeout=max(dt / self.speed, 5e-4))
+                self._cond.wait(timeout=max(dt / self.rate, 5e-4))
 
     def close(self):
         self._stop = True

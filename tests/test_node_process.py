@@ -132,3 +132,39 @@ def test_the_dry_run_starts_its_own_sitl_even_beside_a_stale_one(tmp_path):
     assert "stale sitl" in plain.stderr  # the hazard is real
     ours = subprocess.run(sitl_command() + ["--help"], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert ours.returncode == 0 and "--clock-port" in ours.stdout, ours.stderr
+
+
+def test_a_node_on_the_clock_of_a_simulator_started_by_hand(tmp_path):
+    # Two terminals: `clover-stsmc sitl --clock-port P` and `clover-stsmc fly --sim-clock P`. The
+    # simulator is frozen (SIGSTOP) for half a second in flight, as a busy machine would stall it:
+    # on its clock the node waits with it, so no pose ever looks older than a few ticks (on the
+    # wall clock the pose would age the whole half second while the vehicle stood still).
+    ports = UdpPorts(2)
+    node_port, clock_port = ports.ports
+    ports.release()
+    sim = subprocess.Popen(sitl_command() + ["--bind", "127.0.0.1:0", "--remote", f"127.0.0.1:{node_port}",
+                                             "--clock-port", str(clock_port)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    log = tmp_path / "f.csv"
+    node = subprocess.Popen(NODE + ["--connection", f"udpin:127.0.0.1:{node_port}", "--pose", "mavlink",
+                                    "--sim-clock", str(clock_port), "--trajectory", "hover", "--altitude-m", "1",
+                                    "--duration-s", "3", "--log", str(log), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_log_state(log, "FLY", node, timeout=90)
+        time.sleep(0.5)
+        sim.send_signal(signal.SIGSTOP)
+        time.sleep(0.5)
+        sim.send_signal(signal.SIGCONT)
+        out, err = node.communicate(timeout=90)
+    finally:
+        for p in (node, sim):
+            if p.poll() is None:
+                p.kill()
+    assert node.returncode == 0, out + err
+    cols = read_log(log)
+    ages = [float(a) for a, s in zip(cols["pose_age_s"], cols["state"]) if s == "FLY"]
+    assert len(ages) > 250 and max(ages) < 0.15, max(ages)
+    # And the flag is refused where it makes no sense, in one line.
+    r = subprocess.run(NODE + ["--sitl", "--sim-clock", str(clock_port)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--sim-clock" in r.stderr

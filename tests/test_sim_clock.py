@@ -59,8 +59,10 @@ def test_the_simulator_publishes_its_time_and_the_clock_follows_it():
     srv = SitlServer(Autopilot(VehicleBatch(load_airframe("clover4"), 1)), Endpoint("127.0.0.1", 0),
                      Endpoint("127.0.0.1", free_udp_port()), clock=Endpoint("127.0.0.1", clock.port))
     try:
-        srv.run(duration_s=0.3, speed=1.0)
-        assert _wait(lambda: clock.packets >= 0.3 * 250 * 0.9)  # one per physics step, at 250 Hz
+        srv.run(duration_s=2.4, speed=2.0)
+        assert _wait(lambda: clock.packets >= 2.4 * 250 * 0.9)  # one per physics step, at 250 Hz
+        # Between packets it runs at the rate the simulator showed (nobody told it the speed).
+        assert 0.5 < clock.rate / srv.speed_achieved < 1.5, (clock.rate, srv.speed_achieved)
         # Once it stops, the clock stands within LEAD_S of the simulator's last time.
         time.sleep(0.05)
         assert abs(clock.now() - clock.to_node(srv.t_s)) <= clock.LEAD_S + 1e-6
