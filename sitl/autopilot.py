@@ -129,6 +129,10 @@ class Autopilot:
         self._ctrl.step(st, self.pos[None].copy(), Reference(self.pos[None].copy(), z, z), np.zeros(1), self.v.dt_s,
                         np.zeros(1))
         self.v.warm_up()
+        # Small kernels first called mid-flight otherwise: the landed detector and the attitude
+        # PX4 reports (each ~60-190 ms to compile cold here, a stall of the stream).
+        on_ground(self.v.state, 0)
+        quat_to_euler(1.0, 0.0, 0.0, 0.0)
 
     def pilot_mode(self, t: float, mode: str):
         """The pilot flips the RC mode switch: PX4 leaves OFFBOARD at once and holds in that mode."""

@@ -168,3 +168,48 @@ def test_a_node_on_the_clock_of_a_simulator_started_by_hand(tmp_path):
     # And the flag is refused where it makes no sense, in one line.
     r = subprocess.run(NODE + ["--sitl", "--sim-clock", str(clock_port)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--sim-clock" in r.stderr
+
+
+KERNELS_FIRST_CALLED_LATE = '''
+import json, sys
+from numba.core.registry import CPUDispatcher
+from clover_stsmc.node import flight
+
+
+def overloads():
+    out = {}
+    for name, mod in list(sys.modules.items()):
+        if name.split(".")[0] in ("clover_stsmc", "sitl"):
+            for obj in list(vars(mod).values()):
+                if isinstance(obj, CPUDispatcher):
+                    out[obj.py_func.__module__ + "." + obj.py_func.__qualname__] = len(obj.overloads)
+    return out
+
+
+ready = {}
+warm_up = flight.Node._warm_up
+def recording_warm_up(self):
+    warm_up(self)
+    ready.update(overloads())
+flight.Node._warm_up = recording_warm_up
+from clover_stsmc.cli import main
+rc = main(sys.argv[1:])
+print(json.dumps({"rc": rc, "late": sorted(k for k, n in overloads().items() if n > ready.get(k, 0))}))
+'''
+
+
+def test_no_kernel_is_first_called_in_flight(tmp_path):
+    # A kernel's first call in a process compiles it (cold: 60-190 ms each here, more on a Pi) or
+    # loads it from the cache (~150 ms): in a control tick that stops the setpoint stream, and
+    # PX4 fails safe after COM_OF_LOSS_T = 1 s. The hover-thrust estimator once did at take-off.
+    # So: fly (lockstep, node and simulator in this process) and list every kernel that gained a
+    # compiled version after the node's warm-up, on each path a flight takes.
+    script = tmp_path / "probe.py"
+    script.write_text(KERNELS_FIRST_CALLED_LATE)
+    for extra in (["--pose", "sitl"], ["--controller", "pid"], ["--pose", "aruco"]):
+        r = subprocess.run([sys.executable, str(script), "fly", "--sitl", "--speed", "max", "--trajectory", "hover",
+                            "--duration-s", "2", "--log", str(tmp_path / "f.csv"), "--quiet", *extra],
+                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+        assert res["rc"] == 0 and res["late"] == [], (extra, res)

@@ -131,8 +131,9 @@ class Node:
 
     # ------------------------------------------------------------------ the loop
     def _warm_up(self):
-        # Loading the compiled kernels takes ~150 ms on the first call; pay it before the loop
-        # starts, not in the first control tick (it showed up as the dry run's one overrun).
+        # Every kernel the loop calls, called once before it starts: loading one from the cache
+        # takes ~150 ms on the first call and compiling it cold far more; neither may land in a
+        # control tick (a test flies and checks that no kernel is first called after this).
         ctrl = build_controller(self.cfg.control, 1, self.controller_name)
         z = np.zeros((1, 3))
         st = ctrl.init_state(z)
@@ -141,6 +142,10 @@ class Node:
         a = AO.measure(a, 0.01, z, ctrl.observer_gains)
         AO.estimate(a, 0.02, ctrl.observer_gains)
         AO.estimate(a, 1.0, ctrl.observer_gains, max_correction_s=0.01, coast_dist_mps2=z)  # the coasting path
+        # First called at take-off and in a hand-over: cold, 255 ms here for the hover-thrust
+        # pair alone (a Pi is slower; PX4 fails safe after COM_OF_LOSS_T = 1 s without setpoints).
+        HTE.hover_thrust_step(0.5, 0.0, HTE.smoothing_gain(self.stats.period_s, HTE.HOVER_THRUST_TAU_S))
+        euler_to_quat(0.0, 0.0, 0.0)
 
     def run(self) -> FlightResult:
         handlers = self._install_signals()
