@@ -42,11 +42,11 @@ def _use_source_keyed_cache():
     folder = base / source_key()
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        os.utime(folder)
-        probe = folder / ".writable"
-        probe.touch()
+        os.utime(folder)  # the pruning below keeps the most recently used
     except OSError:
-        return  # not writable (a read-only home): numba's default, beside the sources
+        return
+    if not os.access(folder, os.W_OK):
+        return  # a read-only home: numba's default, beside the sources
     numba.config.CACHE_DIR = str(folder)
     try:
         old = sorted((d for d in base.iterdir() if d.is_dir()), key=lambda d: d.stat().st_mtime, reverse=True)

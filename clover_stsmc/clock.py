@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
-import socket
 import struct
 import threading
 import time
 from typing import Callable, Protocol
+
+from .udp import UdpListener
 
 # What sitl publishes after every physics step on --clock-port: magic, simulated seconds
 # (sitl.mavlink_server.CLOCK_PACKET: the wire format, written out on both sides).
@@ -76,10 +77,6 @@ class SimClock:
 
     def __init__(self, port: int, speed: float = 1.0, host: str = "127.0.0.1"):
         self.speed = speed
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
-        self.sock.settimeout(0.2)
-        self.port = self.sock.getsockname()[1]
         self._cond = threading.Condition()
         self._t0_wall = time.monotonic()
         self._sim_s: float | None = None  # last simulated time received
@@ -89,33 +86,24 @@ class SimClock:
         self.packets = 0
         self.rate = speed  # simulated seconds per wall second, measured once packets come
         self._anchor = None
-        self._stop = False
-        self._thread = threading.Thread(target=self._run, name="sim-clock", daemon=True)
-        self._thread.start()
+        self._rx = UdpListener(port, self._on_packet, "sim-clock", host)
+        self.port = self._rx.port
 
-    def _run(self):
-        size = struct.calcsize(SIM_CLOCK_PACKET)
-        while not self._stop:
-            try:
-                data = self.sock.recv(64)
-            except socket.timeout:
-                continue
-            except OSError:
-                return
-            if len(data) != size:
-                continue
-            magic, t_sim = struct.unpack(SIM_CLOCK_PACKET, data)
-            if magic != SIM_CLOCK_MAGIC or not math.isfinite(t_sim):
-                continue
-            with self._cond:
-                wall = time.monotonic()
-                if self._sim_s is None:
-                    self.offset_s = self._now_locked() - t_sim
-                if self._sim_s is None or t_sim > self._sim_s:
-                    self._sim_s, self._sim_wall = t_sim, wall
-                    self.packets += 1
-                    self._measure_rate(t_sim, wall)
-                self._cond.notify_all()
+    def _on_packet(self, data: bytes):
+        if len(data) != struct.calcsize(SIM_CLOCK_PACKET):
+            return
+        magic, t_sim = struct.unpack(SIM_CLOCK_PACKET, data)
+        if magic != SIM_CLOCK_MAGIC or not math.isfinite(t_sim):
+            return
+        with self._cond:
+            wall = time.monotonic()
+            if self._sim_s is None:
+                self.offset_s = self._now_locked() - t_sim
+            if self._sim_s is None or t_sim > self._sim_s:
+                self._sim_s, self._sim_wall = t_sim, wall
+                self.packets += 1
+                self._measure_rate(t_sim, wall)
+            self._cond.notify_all()
 
     def _measure_rate(self, t_sim: float, wall: float):
         # A simulator started by hand does not say how fast it runs: between its packets the clock
@@ -157,6 +145,4 @@ class SimClock:
                 self._cond.wait(timeout=max(dt / self.rate, 5e-4))
 
     def close(self):
-        self._stop = True
-        self._thread.join(timeout=1.0)
-        self.sock.close()
+        self._rx.close()

@@ -3,6 +3,7 @@ lockstep run on a virtual clock (node and simulator stepped together, faster tha
 
 from __future__ import annotations
 
+import json
 import signal
 import socket
 import subprocess
@@ -14,6 +15,7 @@ from pathlib import Path
 from ..clock import SimClock, VirtualClock
 from ..config import Config
 from ..errors import UserError
+from ..udp import UdpListener
 from .flight import FlightResult, Node
 from .link import Link
 from .log import FlightLog
@@ -270,36 +272,18 @@ class TruthRecorder:
     node never sees it): (simulated time, position) as the simulator stamped them."""
 
     def __init__(self, port: int):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.2)
         self.samples: list = []
-        self._stop = False
-        import threading
+        self._rx = UdpListener(port, self._on_datagram, "truth")
 
-        self.thread = threading.Thread(target=self._run, name="truth", daemon=True)
-        self.thread.start()
-
-    def _run(self):
-        import json
-
-        while not self._stop:
-            try:
-                data = self.sock.recv(65535)
-            except socket.timeout:
-                continue
-            except OSError:
-                return
-            try:
-                rec = json.loads(data)
-                self.samples.append((float(rec["t_s"]), rec["pos_ned_m"]))
-            except (ValueError, KeyError, TypeError):
-                continue
+    def _on_datagram(self, data: bytes):
+        try:
+            rec = json.loads(data)
+            self.samples.append((float(rec["t_s"]), rec["pos_ned_m"]))
+        except (ValueError, KeyError, TypeError):
+            pass
 
     def close(self):
-        self._stop = True
-        self.thread.join(timeout=1.0)
-        self.sock.close()
+        self._rx.close()
 
 
 def score_against_truth(result: FlightResult, samples: list) -> FlightResult:
