@@ -70,7 +70,7 @@ def _fmt_summary(m: dict) -> str:
 
 
 def _cmd_sim(args) -> int:
-    from .config import load_config, with_overrides
+    from .config import load_config, paper_design, with_overrides
     from .progress import Progress
     from .sim import paper
 
@@ -83,7 +83,7 @@ def _cmd_sim(args) -> int:
     control = cfg.control
     if args.config is None:
         # The paper's disturbance is known: state its bound, as a user would.
-        control = with_overrides(control, disturbance_rate_bound_mps3=scenario.disturbance_rate_bound_mps3(),
+        control = with_overrides(paper_design(control), disturbance_rate_bound_mps3=scenario.disturbance_rate_bound_mps3(),
                                  position_noise_m=args.noise_m)
     control = with_overrides(control, rate_hz=args.rate_hz, controller=args.controller, smoothing=args.smoothing)
     primary = control.smoothing

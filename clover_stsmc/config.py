@@ -48,6 +48,16 @@ class ControlConfig:
     # attitude loop has to follow), measured in control/gains.py.
     cancel_observer_injection: bool = False
     c1: tuple = (1.5, 1.5, 1.5)
+    # C per axis: the perturbation rate the super-twisting terms are sized for (k1 = 1.5 sqrt(C),
+    # k2 = 1.1 C). The paper takes C = L; behind a lagged inner loop and a noisy estimate the cycle's
+    # amplitude grows with C (docs/control-lag.md), so x and y ship lower. None: C = L.
+    sta_rate_bound_mps3: tuple | None = (0.5, 0.5, 2.0)
+    # The inner loop's lag the super-twisting terms look ahead by (control/stsmc.py); 0 on an axis:
+    # eq. (28) as the paper has it. PX4's attitude loop: t63 0.15-0.2 s; the thrust is direct.
+    inner_loop_lead_s: tuple = (0.15, 0.15, 0.0)
+    # The generalized STA's linear terms beyond |s| = 1 / beta^2 (control/stsmc.py), per axis,
+    # (m/s)^(-1/2); 0: the plain STA. They give the low-C law back a far-off vehicle's pull (a gust).
+    sta_linear_beta: tuple = (2.0, 2.0, 0.0)
     gains: dict = field(default_factory=dict)  # explicit overrides, each (x, y, z)
     limits: LimitsConfig = LimitsConfig()
     pid: PidGains = PidGains()
@@ -201,6 +211,10 @@ def parse_control(f: Fields) -> ControlConfig:
         smoothing=f.choice("smoothing", d.smoothing, SMOOTHING),
         cancel_observer_injection=f.boolean("cancel_observer_injection", d.cancel_observer_injection),
         c1=f.vector3("c1", d.c1, 0, 50, lo_open=True),
+        sta_rate_bound_mps3=(None if f.has("sta_rate_bound_mps3") and f.raw("sta_rate_bound_mps3") is None
+                             else f.vector3("sta_rate_bound_mps3", d.sta_rate_bound_mps3, 0, 1000, lo_open=True)),
+        inner_loop_lead_s=f.vector3("inner_loop_lead_s", d.inner_loop_lead_s, 0, 1),
+        sta_linear_beta=f.vector3("sta_linear_beta", d.sta_linear_beta, 0, 100),
         gains=gains, limits=lim, pid=pid,
     )
     f.done()
@@ -218,6 +232,11 @@ def load_config(path: str | Path | None) -> Config:
     vision = parse_vision(root.sub("vision"))
     root.done()
     return Config(control=control, node=node, vision=vision, source=src)
+
+
+def paper_design(cfg: ControlConfig) -> ControlConfig:
+    """The paper's own law: C = L, no lead, no linear terms (its simulation has no inner-loop lag)."""
+    return replace(cfg, sta_rate_bound_mps3=None, inner_loop_lead_s=(0.0, 0.0, 0.0), sta_linear_beta=(0.0, 0.0, 0.0))
 
 
 def with_overrides(cfg: ControlConfig, **kw) -> ControlConfig:
@@ -238,10 +257,12 @@ def observer_gains(cfg: ControlConfig, n: int = 1) -> ObserverGains:
 
 
 def stsmc_gains(cfg: ControlConfig, n: int = 1) -> StsmcGains:
-    k1, k2 = super_twisting_gains(cfg.disturbance_rate_bound_mps3)
+    C = cfg.disturbance_rate_bound_mps3 if cfg.sta_rate_bound_mps3 is None else cfg.sta_rate_bound_mps3
+    k1, k2 = super_twisting_gains(C)
     g = cfg.gains
     return StsmcGains.make(cfg.c1, g.get("k1", k1), g.get("k2", k2), g.get("boundary_m_s", 0.0),
-                           cfg.disturbance_bound_mps2, 1.0 if cfg.cancel_observer_injection else 0.0, n=n)
+                           cfg.disturbance_bound_mps2, 1.0 if cfg.cancel_observer_injection else 0.0,
+                           cfg.inner_loop_lead_s, cfg.sta_linear_beta, n=n)
 
 
 def thrust_limits(cfg: ControlConfig, n: int = 1, hover_thrust: float | np.ndarray | None = None) -> ThrustLimits:

@@ -46,13 +46,18 @@ SKIP_S = 3.0  # the climb's first seconds are a transient
 # Gain sets, as a user writes them in --config (control: gains:, each (x, y, z)). Explicit, so the
 # table means the same thing whatever the shipped defaults are.
 GAIN_SETS = {
-    "L2": {"k1": [2.1213203, 2.1213203, 2.1213203], "k2": [2.2, 2.2, 2.2]},  # 1.5 sqrt(L), 1.1 L at the paper's L = 2
-    "C0.27": {"k1": [0.78, 0.78, 2.12], "k2": [0.30, 0.30, 2.2]},  # docs/control-lag.md's design on x, y
-    # between the two: k1 = 1.5 sqrt(C), k2 = 1.1 C on x, y; z at L = 2
-    "C0.5": {"k1": [1.06, 1.06, 2.12], "k2": [0.55, 0.55, 2.2]},
-    "C1": {"k1": [1.5, 1.5, 2.12], "k2": [1.1, 1.1, 2.2]},
-    "shipped": None,  # no --config: whatever control/gains.py and config.py ship
+    # the paper's design at L = 2: k1 = 1.5 sqrt(L), k2 = 1.1 L, no lead, no linear terms (the defaults before issue 12)
+    "L2": {"k1": [2.1213203, 2.1213203, 2.1213203], "k2": [2.2, 2.2, 2.2], "lead": [0.0, 0.0, 0.0], "beta": [0, 0, 0]},
+    # docs/control-lag.md's first design (C = 0.27 on x, y, from the describing function without a lead)
+    "C0.27": {"k1": [0.78, 0.78, 2.12], "k2": [0.30, 0.30, 2.2], "lead": [0.0, 0.0, 0.0], "beta": [0, 0, 0]},
+    # the shipped law's parts one at a time: the lead alone at L2's gains; C = 0.5 with the lead
+    "L2-lead": {"k1": [2.1213203, 2.1213203, 2.1213203], "k2": [2.2, 2.2, 2.2], "lead": [0.15, 0.15, 0.0],
+                "beta": [0, 0, 0]},
+    "C0.5-lead": {"k1": [1.06, 1.06, 2.12], "k2": [0.55, 0.55, 2.2], "lead": [0.15, 0.15, 0.0], "beta": [0, 0, 0]},
+    "shipped": None,  # no --config: whatever control/gains.py and config.py ship (C 0.5, lead 0.15 s, beta 2 on x, y)
 }
+# set keys outside control.gains
+CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3", "c1": "c1", "beta": "sta_linear_beta"}
 WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=1.0)
 WIND_GUST_STD_MPS = np.array([1.0, 1.0, 0.5])  # the issue's per-axis std; the scenario takes one scalar
 CASES = {
@@ -99,7 +104,10 @@ def fly_one(case: str, controller: str, gains: str | None, seed: int, out: Path,
         cfg_path = out / f"gains-{gains}.yaml"
         if not cfg_path.exists():
             g = GAIN_SETS[gains]
-            cfg_path.write_text("control:\n  gains:\n" + "".join(f"    {k}: {v}\n" for k, v in g.items()))
+            cfg_path.write_text("control:\n" + "".join(f"  {CONTROL_KEYS[k]}: {v}\n" for k, v in g.items()
+                                                       if k in CONTROL_KEYS)
+                                + "  gains:\n" + "".join(f"    {k}: {v}\n" for k, v in g.items()
+                                                          if k not in CONTROL_KEYS))
     cfg = load_config(cfg_path)
     cfg = replace(cfg, node=replace(cfg.node, pose=pose))
     if not failsafe:  # the gains as they are, not as the node's oscillation failsafe backs them off
@@ -179,7 +187,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--cases", default="dirty,paper,wind,clean", help=f"comma-separated: {', '.join(CASES)}")
-    ap.add_argument("--gains", default="L2,C0.27", help=f"comma-separated: {', '.join(GAIN_SETS)}")
+    ap.add_argument("--gains", default="L2,shipped", help=f"comma-separated: {', '.join(GAIN_SETS)}")
     ap.add_argument("--out", type=Path, default=None, help="logs and gain YAMLs (default: a temporary folder)")
     ap.add_argument("--no-failsafe", action="store_true",
                     help="turn the node's oscillation failsafe off (node: oscillation_tilt_rms_deg: 0), to "

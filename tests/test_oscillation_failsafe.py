@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from clover_stsmc.config import Config, ControlConfig, NodeConfig, with_overrides
+from clover_stsmc.config import Config, ControlConfig, NodeConfig, paper_design, with_overrides
 from clover_stsmc.control.gains import StsmcGains, backed_off
 from clover_stsmc.node.flight import EXIT_FAILED
 from clover_stsmc.node.log import read_log, summary_path
@@ -24,8 +24,12 @@ THRESHOLD_DEG = NodeConfig().oscillation_tilt_rms_deg
 
 
 def fly(tmp_path, name, L=2.0, scenario=DIRTY, failsafe=True):
+    """L: the paper's law (C = L, no lead, no linear terms) for that bound, which limit-cycles on the
+    dirty sitl; None: the shipped law."""
     node = NodeConfig(pose="mavlink", oscillation_tilt_rms_deg=THRESHOLD_DEG if failsafe else 0.0)
-    cfg = replace(Config(node=node), control=with_overrides(ControlConfig(), disturbance_rate_bound_mps3=(L, L, L)))
+    control = ControlConfig() if L is None else with_overrides(paper_design(ControlConfig()),
+                                                                disturbance_rate_bound_mps3=(L, L, L))
+    cfg = replace(Config(node=node), control=control)
     r = lockstep(cfg, HELIX, tmp_path / f"{name}.csv", "stsmc", scenario=scenario)
     return r, read_log(r.log_path)
 
@@ -71,7 +75,7 @@ def test_the_nodes_one_vehicle_detector_is_the_array_detector():
 
 
 def test_a_limit_cycle_is_backed_off_in_flight(tmp_path):
-    """Today's default gains (the paper's L = 2) limit-cycle on the dirty sitl: the node backs off
+    """The paper's law at L = 2 (the defaults before issue 12) limit-cycles on the dirty sitl: the node backs off
     and the flight ends as planned, with less tilt than the same flight without the failsafe."""
     r, log = fly(tmp_path, "on")
     off, off_log = fly(tmp_path, "off", failsafe=False)
@@ -151,15 +155,17 @@ def test_a_cycle_that_survives_the_back_off_hands_over_to_loiter(tmp_path):
     assert s["oscillation"]["tilt_sp_p95_deg"] > 3 * THRESHOLD_DEG
 
 
-def test_a_clean_flight_never_trips_it(tmp_path):
-    """The truth estimator on the clover4 airframe (today's clean dry run): the detector's band RMS
-    stays well under its limit the whole flight."""
-    r, log = fly(tmp_path, "clean", scenario=Scenario())
+@pytest.mark.parametrize("case,scenario,margin", [("clean", Scenario(), 0.8), ("dirty", DIRTY, 1.0)])
+def test_the_shipped_law_never_trips_it(tmp_path, case, scenario, margin):
+    """The shipped law (lead, C = 0.5 on x and y, linear terms), on the clean dry run (truth
+    estimator, clover4) and on the dirty sitl where the paper's law trips it within 3 s: the
+    detector's band RMS stays under its limit the whole flight."""
+    r, log = fly(tmp_path, case, L=None, scenario=scenario)
     rms = np.array([float(v) for v in log["osc_rms_rad"] if v])
     peak_deg = float(np.degrees(rms.max()))
-    print(f"clean: band RMS max {peak_deg:.1f} deg (limit {THRESHOLD_DEG:g}); {r.oscillation}; "
+    print(f"{case}: band RMS max {peak_deg:.1f} deg (limit {THRESHOLD_DEG:g}); {r.oscillation}; "
           f"RMS {r.rms_error_m * 100:.2f} cm")
     assert r.exit_code == 0 and r.state == "DONE", (r.state, r.reason)
     assert r.oscillation["backoffs"] == 0 and set(v for v in log["osc_level"] if v) == {"0"}
     assert not [e for e in events(log) if "oscillat" in e]
-    assert rms.size > 2500 and peak_deg < 0.8 * THRESHOLD_DEG
+    assert rms.size > 2500 and peak_deg < margin * THRESHOLD_DEG

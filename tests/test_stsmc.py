@@ -3,12 +3,13 @@
 import numpy as np
 import pytest
 
-from clover_stsmc.config import ControlConfig, build_controller, with_overrides
+from clover_stsmc.config import ControlConfig, build_controller, paper_design, with_overrides
 from clover_stsmc.control.controller import Reference
 from clover_stsmc.sim import paper
 
 SCENARIO = paper.PaperScenario()
-CFG = with_overrides(ControlConfig(), disturbance_rate_bound_mps3=SCENARIO.disturbance_rate_bound_mps3())
+# The paper's law (C = L, no lead, no linear terms), as `clover-stsmc sim` flies it without --config.
+CFG = with_overrides(paper_design(ControlConfig()), disturbance_rate_bound_mps3=SCENARIO.disturbance_rate_bound_mps3())
 
 
 @pytest.fixture(scope="module")

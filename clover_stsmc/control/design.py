@@ -135,6 +135,7 @@ class AxisGains:
     boundary_m_s: object = 0.0
     w_max_mps2: object = 3.0
     dist_max_mps2: object = 6.0
+    lead_s: object = 0.0  # the STA on s + lead s' (control/stsmc.py)
 
     @staticmethod
     def from_bound(L_mps3: float = 2.0, c1: float = 1.5, eps_m: float | None = None, dt_s: float = 0.01,
@@ -331,6 +332,8 @@ def simulate_axis(gains: AxisGains, lag: LagModel = LagModel(), noise: NoiseMode
         a = wr * t + phase
         return r * np.cos(a), -r * wr * np.sin(a), -r * wr * wr * np.cos(a)
 
+    lead = g["lead_s"]
+
     pose_every = max(1, int(round(rate_hz / noise.pose_rate_hz)))
     pose_noise = _PoseNoise(noise, n, pose_every * dt, rng)
     n_delay = int(round(noise.pose_delay_s * rate_hz))
@@ -362,11 +365,15 @@ def simulate_axis(gains: AxisGains, lag: LagModel = LagModel(), noise: NoiseMode
             ay, ta, u_int = y_meas, t, np.zeros(n)
         x1, x2, x3 = _estimate_now(g, (ax1, ax2, ax3), ay, u_int, t - ta)
         xr, vr, ar = ref(t)
+        jr = r * wr ** 3 * np.sin(wr * t + phase)
         s = g["c1"] * (x1 - xr) + (x2 - vr)
+        acc_err = a + x3 - ar
+        s = s + lead * (g["c1"] * (x2 - vr) + acc_err)
         if controller == "pid":
             u = pid.command(x1, x2, xr, vr, ar)
         else:
-            u = -g["c1"] * (x2 - vr) + ar - x3 - g["k1"] * np.sqrt(np.abs(s)) * np.sign(s) + w
+            u = (-g["c1"] * (x2 - vr) + ar - x3 - lead * g["c1"] * acc_err + lead * jr
+                 - g["k1"] * np.sqrt(np.abs(s)) * np.sign(s) + w)
         u = np.clip(u, -u_max_mps2, u_max_mps2)
         w = _twisting_integral(g, s, w, dt)
         d = damp * math.sin(dist_rate_rps * t)
@@ -401,12 +408,16 @@ def _sample_delay_s(rate_hz: float, pose_rate_hz: float) -> float:
     return 0.5 / rate_hz + 0.5 / pose_rate_hz
 
 
-def loop_w(w_rps, lag: LagModel, c1: float, extra_delay_s: float = 0.0):
-    """W(jw) from the STA's output to s (module docstring), the observer exact."""
+def loop_w(w_rps, lag: LagModel, c1: float, extra_delay_s: float = 0.0, lead_s: float = 0.0):
+    """W(jw) from the STA's output to its sliding variable (module docstring), the observer exact.
+
+    With a lead tau the STA acts on sigma = s + tau s' and u's equivalent part has -tau c1 (a - ar)
+    (control/stsmc.py): W = (1 + tau jw) (c1 + jw) G / (jw (jw (1 + G tau c1) + G c1)), which is
+    1/(jw), the ideal STA, when G is the first-order lag 1/(1 + tau jw) itself."""
     w = np.asarray(w_rps, dtype=float)
     jw = 1j * w
     G = lag.response(w) * np.exp(-jw * extra_delay_s)
-    return G * (jw + c1) / (jw * (jw + c1 * G))
+    return (1.0 + lead_s * jw) * (jw + c1) * G / (jw * (jw * (1.0 + G * lead_s * c1) + c1 * G))
 
 
 @dataclass(frozen=True)
@@ -423,7 +434,7 @@ class CyclePrediction:
 
 def predict_cycle(k1: float, k2: float, c1: float, lag: LagModel, *, rate_hz: float = 100.0,
                   pose_rate_hz: float = 50.0, pose_delay_s: float = 0.0, w_lo: float = 0.3,
-                  w_hi: float = 150.0) -> CyclePrediction:
+                  w_hi: float = 150.0, lead_s: float = 0.0) -> CyclePrediction:
     """Frequency and amplitude of the STA's limit cycle with the lag in (Boiko & Fridman 2005).
 
     Harmonic balance W N = -1: from the real part A(w) = (1.1128 k1 / Re(-1/W))^2, then the root in w
@@ -432,7 +443,7 @@ def predict_cycle(k1: float, k2: float, c1: float, lag: LagModel, *, rate_hz: fl
     d_extra = _sample_delay_s(rate_hz, pose_rate_hz) + pose_delay_s  # a late pose: the estimate lags
 
     def resid(w):
-        W = loop_w(w, lag, c1, d_extra)
+        W = loop_w(w, lag, c1, d_extra, lead_s)
         inv = 1.0 / W
         alpha = np.real(-inv)
         A = np.where(alpha > 0, (STA_DF_K1 * k1 / np.where(alpha > 0, alpha, 1.0)) ** 2, np.nan)
@@ -454,10 +465,10 @@ def predict_cycle(k1: float, k2: float, c1: float, lag: LagModel, *, rate_hz: fl
     w = math.sqrt(lo * hi)
     A = float(resid(np.array([w]))[1][0])
     jw = 1j * w
-    N = sta_df(A, w, k1, k2)
-    # v = jw s / (jw + c1);  u = -c1 v - N s
-    u_over_s = -c1 * jw / (jw + c1) - N
-    x_over_s = 1.0 / (jw + c1)
+    # x'' = G u and sigma = (1 + lead jw)(c1 + jw) x (the observer exact)
+    G = lag.response(w) * np.exp(-jw * d_extra)
+    x_over_s = 1.0 / ((1.0 + lead_s * jw) * (jw + c1))
+    u_over_s = jw ** 2 * x_over_s / G
     u_amp = abs(u_over_s) * A
     return CyclePrediction(w / (2 * math.pi), A, float(u_amp), float(abs(x_over_s) * A),
                            math.degrees(math.atan(u_amp / G_MPS2)))
@@ -559,7 +570,7 @@ def predict_chatter(gains: AxisGains, lag: LagModel, noise: NoiseModel, *, rate_
     sees the cycle plus that noise: each input is the other's dither, so the cycle's harmonic
     balance uses the STA's gain to the sinusoid in the presence of the noise, and the noise's
     closed loop the STA's gain to the noise in the presence of the cycle; iterated to a fixed point."""
-    k1, k2, c1 = float(gains.k1), float(gains.k2), float(gains.c1)
+    k1, k2, c1, tau = float(gains.k1), float(gains.k2), float(gains.c1), float(gains.lead_s)
     l1, l2, l3, eps = float(gains.lambda1), float(gains.lambda2), float(gains.lambda3), float(gains.eps_m)
     d_extra = _sample_delay_s(rate_hz, noise.pose_rate_hz) + noise.pose_delay_s
     w = np.geomspace(0.01, math.pi * noise.pose_rate_hz, 3000)
@@ -572,12 +583,12 @@ def predict_chatter(gains: AxisGains, lag: LagModel, noise: NoiseModel, *, rate_
         if abs(new - sig_e) < 1e-4 * sig_e:
             break
         sig_e = 0.5 * (sig_e + new)
-    Q = c1 * E1 + E2  # noise part of s before the loop acts
-    R = -c1 * E2 - E3  # noise part of u's equivalent control
+    Q = c1 * E1 + E2 + tau * (c1 * E2 + E3)  # noise part of sigma before the loop acts
+    R = -c1 * E2 - E3 - tau * c1 * E3  # noise part of u's equivalent control
     jw = 1j * w
     G = lag.response(w) * np.exp(-jw * d_extra)
     cyc = predict_cycle(k1, k2, c1, lag, rate_hz=rate_hz, pose_rate_hz=noise.pose_rate_hz,
-                        pose_delay_s=noise.pose_delay_s)
+                        pose_delay_s=noise.pose_delay_s, lead_s=tau)
     A = cyc.s_amp if cyc.exists else 0.0
     sig_s = 0.0
     wc = 2 * math.pi * cyc.freq_hz if cyc.exists else 1.0
@@ -587,23 +598,23 @@ def predict_chatter(gains: AxisGains, lag: LagModel, noise: NoiseModel, *, rate_
         n0A, n0S = _didf(0.0, A, sig_s)
         K = k1 * float(n1S) + k2 * float(n0S) / jw if sig_s > 0 else (
             sta_incremental_gain(max(A, 1e-9), w, k1, k2))
-        # x [(jw)^2 + G c1 jw + G K (c1 + jw)] = G (R - K Q) n;  s = (c1 + jw) x + Q n;  u = (jw)^2 x / G
-        D = jw ** 2 + G * c1 * jw + G * K * (c1 + jw)
+        # x [(jw)^2 (1 + G tau c1) + G c1 jw + G K (1 + tau jw)(c1 + jw)] = G (R - K Q) n;
+        # sigma = (1 + tau jw)(c1 + jw) x + Q n;  u = (jw)^2 x / G
+        P = (1.0 + tau * jw) * (c1 + jw)
+        D = jw ** 2 * (1.0 + G * tau * c1) + G * c1 * jw + G * K * P
         X = G * (R - K * Q) / D
-        Sn = (c1 + jw) * X + Q
+        Sn = P * X + Q
         U = jw ** 2 * X / G
         sig_s_new = math.sqrt(float((np.abs(Sn) ** 2 * S * dw).sum()))
         u_noise = math.sqrt(float((np.abs(U) ** 2 * S * dw).sum()))
         sig_s = 0.5 * (sig_s + sig_s_new) if sig_s > 0 else sig_s_new
-        A, wc = _cycle_with_dither(k1, k2, c1, lag, d_extra, sig_s, A, wc)
+        A, wc = _cycle_with_dither(k1, k2, c1, lag, d_extra, sig_s, A, wc, tau)
     if A > 1e-9:
         jwc = 1j * wc
-        n1A, _ = _didf(0.5, A, sig_s)
-        n0A, _ = _didf(0.0, A, sig_s)
-        N = k1 * float(n1A) - 1j * k2 * float(n0A) / wc
-        u_amp = float(abs(-c1 * jwc / (jwc + c1) - N) * A)
-        cyc = CyclePrediction(wc / (2 * math.pi), A, u_amp, float(A / abs(jwc + c1)),
-                              math.degrees(math.atan(u_amp / G_MPS2)))
+        Gc = lag.response(wc) * np.exp(-jwc * d_extra)
+        x_amp = A / abs((1.0 + tau * jwc) * (jwc + c1))
+        u_amp = float(abs(jwc ** 2 / Gc) * x_amp)
+        cyc = CyclePrediction(wc / (2 * math.pi), A, u_amp, float(x_amp), math.degrees(math.atan(u_amp / G_MPS2)))
     else:
         cyc = CyclePrediction(float("nan"), 0.0, 0.0, 0.0, 0.0, exists=False)
     if cyc.exists and cyc.u_amp_mps2 < 0.05 * u_noise:  # the noise has quenched it (dither)
@@ -616,10 +627,10 @@ def predict_chatter(gains: AxisGains, lag: LagModel, noise: NoiseModel, *, rate_
     return ChatterPrediction(cyc, u_noise, u_std, sig_s, sig_e, peak)
 
 
-def _cycle_with_dither(k1, k2, c1, lag, d_extra, sig_s, A0, w0):
+def _cycle_with_dither(k1, k2, c1, lag, d_extra, sig_s, A0, w0, lead_s=0.0):
     """Harmonic balance with the noise as dither: (A, w), or (0, w0) when no cycle survives it."""
     ws = np.geomspace(0.3, 150.0, 600)
-    W = loop_w(ws, lag, c1, d_extra)
+    W = loop_w(ws, lag, c1, d_extra, lead_s)
     target = -1.0 / W  # = N(A, w) = k1 n1A(A) - j k2 n0A(A) / w
     alpha, beta = np.real(target), -np.imag(target)
     As = np.geomspace(1e-6, 100.0, 300)

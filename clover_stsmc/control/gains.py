@@ -141,16 +141,20 @@ class StsmcGains(Record):
     boundary_m_s: np.ndarray  # 0: sign(s) in w' ; > 0: sat(s / boundary)
     w_max_mps2: np.ndarray  # anti-windup bound on the integral state w
     injection: np.ndarray  # 1: cancel the observer's injection term (eq. 28); 0: leave it out
+    lead_s: np.ndarray  # > 0: the STA acts on s predicted this far ahead (the inner loop's lag)
+    beta: np.ndarray  # > 0: generalized STA, linear terms beyond |s| = 1 / beta^2 (stsmc.stsmc_law)
 
     @property
     def n(self) -> int:
         return self.c1.shape[0]
 
     @staticmethod
-    def make(c1, k1, k2, boundary_m_s=0.0, w_max_mps2=np.inf, injection=1.0, n: int = 1) -> "StsmcGains":
+    def make(c1, k1, k2, boundary_m_s=0.0, w_max_mps2=np.inf, injection=1.0, lead_s=0.0, beta=0.0,
+             n: int = 1) -> "StsmcGains":
         return StsmcGains(
             _per_axis(c1, n), _per_axis(k1, n), _per_axis(k2, n),
-            _per_axis(boundary_m_s, n), _per_axis(w_max_mps2, n), _per_axis(injection, n),
+            _per_axis(boundary_m_s, n), _per_axis(w_max_mps2, n), _per_axis(injection, n), _per_axis(lead_s, n),
+            _per_axis(beta, n),
         )
 
 
@@ -162,4 +166,4 @@ def backed_off(g: StsmcGains, scale: float = 0.5) -> StsmcGains:
     if not 0.0 < scale <= 1.0:
         raise ValueError(f"a back-off scale is in (0, 1], got {scale}")
     return StsmcGains.make(g.c1, g.k1 * np.sqrt(scale), g.k2 * scale, g.boundary_m_s, g.w_max_mps2, g.injection,
-                           n=g.n)
+                           g.lead_s, g.beta, n=g.n)

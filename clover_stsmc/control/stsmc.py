@@ -35,20 +35,48 @@ def sliding_variable(y, xr, x2, vr, c1):
 
 
 @njit
-def stsmc_law(y, xr, vr, ar, e, x2, x3, w, c1, k1, lambda2, inj):
-    """Eq. (28) on one axis: returns (u_cmd, s). e is the observer's innovation (measured minus
-    estimated position), whose injection lambda2 |e|^(1/3) sign(e) the law cancels when inj is 1."""
+def stsmc_law(y, xr, vr, ar, e, x2, x3, w, c1, k1, lambda2, inj, a, lead, beta):
+    """Eq. (28) on one axis: returns (u_cmd, sigma). e is the observer's innovation (measured minus
+    estimated position), whose injection lambda2 |e|^(1/3) sign(e) the law cancels when inj is 1.
+
+    lead > 0: the super-twisting terms act on sigma = s + lead s', s predicted one inner-loop time
+    constant ahead, with s' = c1 (x2 - vr) + (a + x3 - ar) from the acceleration a the vehicle
+    has now (its measured attitude). Behind an inner loop a' = (u - a) / lead the command u reaches
+    s' only through a, so s has relative degree two and the STA limit-cycles (Boiko & Fridman
+    2005); sigma has relative degree one again (sigma' = v + lead xi'), and u's equivalent part
+    gains -lead c1 (a + x3 - ar), the acceleration error.
+
+    beta > 0: the linear terms of the generalized super-twisting algorithm (Moreno & Osorio, "Strict
+    Lyapunov functions for the super-twisting algorithm", IEEE TAC 57(4), 2012), phi1 = |s|^(1/2)
+    sign(s) + beta s, here only beyond |s| = 1/beta^2 where they overtake the square root: near
+    s = 0 it is the STA with the gains k1, k2, and a far-off vehicle (a gust, a resync) is pulled
+    back as by high gains while the small gains set the chattering."""
     s = sliding_variable(y, xr, x2, vr, c1)
     injection = inj * lambda2 * signed_cbrt(e)
-    u = -c1 * (x2 - vr) + ar - x3 - injection - k1 * math.sqrt(abs(s)) * sign(s) + w
+    u_eq = -c1 * (x2 - vr) + ar - x3 - injection
+    if lead > 0.0:
+        acc_err = a + x3 - ar
+        s += lead * (c1 * (x2 - vr) + acc_err)
+        u_eq -= lead * c1 * acc_err
+    u = u_eq - k1 * (math.sqrt(abs(s)) * sign(s) + beta * beyond_crossover(s, beta)) + w
     return u, s
 
 
 @njit
-def super_twisting_integral(w, s, excess, saturated, hold, dt, k2, boundary, w_max):
+def beyond_crossover(s, beta):
+    """s's part beyond |s| = 1/beta^2, where beta |s| overtakes |s|^(1/2): the linear terms act only
+    on a vehicle far off, so near s = 0 (where the noise is) the law is the STA's alone."""
+    if beta <= 0.0:
+        return 0.0
+    return sign(s) * max(0.0, abs(s) - 1.0 / (beta * beta))
+
+
+@njit
+def super_twisting_integral(w, s, excess, saturated, hold, dt, k2, boundary, w_max, beta):
     """w' = -k2 sat(s / boundary) (sign(s) for boundary 0), bounded by w_max, held while frozen or
-    while the decoupling cut the axis and w' would push further into the limit (excess = u_cmd - u_app)."""
-    w_dot = -k2 * (sat(s / boundary) if boundary > 0.0 else sign(s))
+    while the decoupling cut the axis and w' would push further into the limit (excess = u_cmd - u_app).
+    beta > 0 adds the generalized STA's linear integral term 2 beta^2 s, beyond the crossover."""
+    w_dot = -k2 * ((sat(s / boundary) if boundary > 0.0 else sign(s)) + 2.0 * beta * beta * beyond_crossover(s, beta))
     if hold or (saturated and w_dot * excess > 0.0):
         return w
     return min(w_max, max(-w_max, w + dt * w_dot))
@@ -58,10 +86,12 @@ def super_twisting_integral(w, s, excess, saturated, hold, dt, k2, boundary, w_m
 def _stsmc_step(dt, observe, have_innov, inputs, obs_gains, gains, limits, obs, law_state, results, q, thrust,
                 saturated):
     """N vehicles: law -> decoupling -> integral -> observer. inputs = (y, pos_r, vel_r, acc_r, yaw,
-    innovation, frozen); results rows: u_cmd, sliding, u_applied, rpy, the new observer state
-    (x1, x2, x3), the new w."""
-    y, pos_r, vel_r, acc_r, yaw, innov, frozen = inputs
-    c1, k1, k2, boundary, w_max, inj = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
+    innovation, frozen, acc_now, have_acc); results rows: u_cmd, sliding, u_applied, rpy, the new
+    observer state (x1, x2, x3), the new w. Without the achieved acceleration (have_acc False) the
+    law has no lead."""
+    y, pos_r, vel_r, acc_r, yaw, innov, frozen, acc_now, have_acc = inputs
+    c1, k1, k2, boundary, w_max, inj, lead, beta = (gains[0], gains[1], gains[2], gains[3], gains[4], gains[5],
+                                                    gains[6], gains[7])
     lambda2 = obs_gains[1]
     x1, x2, x3 = obs
     w = law_state[0]
@@ -72,10 +102,11 @@ def _stsmc_step(dt, observe, have_innov, inputs, obs_gains, gains, limits, obs, 
         for j in range(3):
             e = innov[i, j] if have_innov else y[i, j] - x1[i, j]
             u_cmd[i, j], s_out[i, j] = stsmc_law(y[i, j], pos_r[i, j], vel_r[i, j], acc_r[i, j], e, x2[i, j],
-                                                 x3[i, j], w[i, j], c1[i, j], k1[i, j], lambda2[i, j], inj[i, j])
+                                                 x3[i, j], w[i, j], c1[i, j], k1[i, j], lambda2[i, j], inj[i, j],
+                                                 acc_now[i, j], lead[i, j] if have_acc else 0.0, beta[i, j])
         decouple_into(i, u_cmd[i, 0], u_cmd[i, 1], u_cmd[i, 2], yaw[i], limits, sp)
         for j in range(3):
             new_w[i, j] = super_twisting_integral(w[i, j], s_out[i, j], u_cmd[i, j] - u_app[i, j],
                                                   saturated[i, j], frozen[i], dt, k2[i, j], boundary[i, j],
-                                                  w_max[i, j])
+                                                  w_max[i, j], beta[i, j])
         observer_row(i, observe, frozen[i], y, u_app, dt, obs_gains, obs, new_obs)

@@ -54,6 +54,11 @@ BACK_OFF_SCALE = 0.5  # the failsafe's back-off: C -> C/2, i.e. k1 / sqrt(2), k2
 # fell below BACK_OFF_PROGRESS of what it was), down to C / 2^MAX_BACKOFFS; then AUTO.LOITER.
 # With one back-off only, a link 30 ms late (fault matrix) handed over at 9.5 deg, down from 13.6.
 MAX_BACKOFFS, BACK_OFF_PROGRESS = 3, 0.8
+# Beyond this horizontal distance from the reference the vehicle is recovering (a gust, a resync),
+# not cycling: the recovery's tilt fills the same band, and backing the gains off there slows it
+# (fault matrix gust row: 15 cm off 3 s later instead of 8). A limit cycle of the field's size
+# (+-25 deg at 0.8 Hz) moves the vehicle +-0.18 m.
+OSC_RECOVERING_M = 0.5
 
 log = logging.getLogger(__name__)
 _ONE = np.ones(1, dtype=bool)  # "valid" for the one vehicle's pose (read-only use)
@@ -485,6 +490,8 @@ class Node:
             return False
         before = self.osc.level
         self.osc = OSC.detector_step_one(self.osc, (float(roll), float(pitch)), self.osc_cfg, self.osc_coeffs)
+        if math.hypot(r["est_x_m"] - r["ref_x_m"], r["est_y_m"] - r["ref_y_m"]) > OSC_RECOVERING_M:
+            self.osc = self.osc._replace(above_s=0.0, level=before)
         level = self.osc.level
         rms_rad = math.sqrt(self.osc.ms)
         rms_deg = math.degrees(rms_rad)
