@@ -80,11 +80,18 @@ def estimator_model(name: str, **overrides) -> EstimatorConfig:
 class Estimator:
     """The published estimate: call step() after every physics step with the truth, output() when
     LOCAL_POSITION_NED goes out. One vehicle (arrays (3,)) or, with n, a batch of n (arrays (n, 3),
-    each vehicle its own errors: what a campaign would draw)."""
+    each vehicle its own errors: what a campaign draws). `scale` (n,) multiplies each vehicle's
+    error, slow and white parts alike (every part is linear in its std): 0 is the truth, 2 twice
+    the model's figures; the delay is the model's for all (a campaign delays its poses itself)."""
 
-    def __init__(self, cfg: EstimatorConfig, dt_s: float, seed: int = 0, n: int | None = None):
+    def __init__(self, cfg: EstimatorConfig, dt_s: float, seed: int = 0, n: int | None = None, scale=None):
         self.cfg, self.dt_s = cfg, dt_s
         self._shape = (3,) if n is None else (n, 3)
+        if scale is not None and n is None:
+            raise ValueError("a per-vehicle scale needs a batch (n)")
+        # Applied to the errors as they are published, so the draws are the same with or without it.
+        self._scale = 1.0 if scale is None else np.broadcast_to(np.asarray(scale, dtype=float), (n,))[:, None].copy()
+        self._scaled = scale is not None
         # A stream of its own: switching the estimator on must not shift other noise draws.
         self.rng = np.random.default_rng([seed, 0x1E57])
         tau = np.array([cfg.horizontal_tau_s, cfg.horizontal_tau_s, cfg.vertical_tau_s])
@@ -106,9 +113,10 @@ class Estimator:
         self._hist: deque = deque(maxlen=n_delay + 1)
         self.t_s = 0.0
 
-    def step(self, t_s: float, pos_ned_m, vel_ned_mps):
+    def step(self, t_s: float, pos_ned_m=None, vel_ned_mps=None):
         self.t_s = t_s
-        self._hist.append((np.asarray(pos_ned_m, dtype=float).copy(), np.asarray(vel_ned_mps, dtype=float).copy()))
+        if pos_ned_m is not None:  # None: the caller delays the truth itself (errors())
+            self._hist.append((np.asarray(pos_ned_m, dtype=float).copy(), np.asarray(vel_ned_mps, dtype=float).copy()))
         self.b = self._a * self.b + self._drive * self.rng.standard_normal(self._shape)
         self.s_dot = (self.b - self.s) / self._sm
         self.s = self.s + (self.b - self.s) * self._f
@@ -119,7 +127,7 @@ class Estimator:
 
     @property
     def slow_error_m(self) -> np.ndarray:
-        return self._held[0]
+        return self._held[0] * self._scale
 
     def output(self):
         """(position NED m, velocity NED m/s) as published now: the delayed truth, the slow error and
@@ -131,4 +139,15 @@ class Estimator:
         c = self.cfg
         wp = c.white_pos_std_m * self.rng.standard_normal(self._shape) if c.white_pos_std_m > 0 else 0.0
         wv = c.white_vel_std_mps * self.rng.standard_normal(self._shape) if c.white_vel_std_mps > 0 else 0.0
+        if self._scaled:
+            return pos + self._scale * (s + wp), vel + self._scale * (s_dot + wv)
         return pos + s + wp, vel + s_dot + wv
+
+    def errors(self):
+        """The published estimate minus the truth it is built on, now: (position (n, 3), velocity
+        (n, 3)), a fresh draw of the white parts; for a caller that delays the truth itself."""
+        s, s_dot = self._held
+        c = self.cfg
+        wp = c.white_pos_std_m * self.rng.standard_normal(self._shape) if c.white_pos_std_m > 0 else 0.0
+        wv = c.white_vel_std_mps * self.rng.standard_normal(self._shape) if c.white_vel_std_mps > 0 else 0.0
+        return self._scale * (s + wp), self._scale * (s_dot + wv)

@@ -21,6 +21,37 @@ from clover_stsmc._jit import njit
 from clover_stsmc.geometry import quat_mul
 
 
+def _gain(g, k, i):
+    """Gain k for vehicle i: g is the batch's shared (N_GAINS,) vector or per-vehicle (N_GAINS, N)
+    gains (a campaign's spread of inner loops). Two compiled versions, not a stride: the shared
+    one must stay a scalar load for the physics' 8-wide loops."""
+    return g[k] if g.ndim == 1 else g[k, i]
+
+
+def _at(w, i):
+    """w for vehicle i: a number shared by the batch or an (N,) array."""
+    return w[i] if isinstance(w, np.ndarray) else w
+
+
+try:
+    from numba import types as _nt
+    from numba.extending import overload as _overload
+
+    @_overload(_gain, inline="always")
+    def _gain_nb(g, k, i):
+        if g.ndim == 1:
+            return lambda g, k, i: g[k]
+        return lambda g, k, i: g[k, i]
+
+    @_overload(_at, inline="always")
+    def _at_nb(w, i):
+        if isinstance(w, _nt.Array):
+            return lambda w, i: w[i]
+        return lambda w, i: w
+except ImportError:  # pragma: no cover - plain Python: the functions above run as they are
+    pass
+
+
 # Gains array layout (shared by all vehicles of a batch).
 (G_ROLL_P, G_PITCH_P, G_YAW_P, G_YAW_WEIGHT,
  G_RR_P, G_RR_I, G_RR_D, G_PR_P, G_PR_I, G_PR_D, G_YR_P, G_YR_I, G_YR_D,
@@ -74,6 +105,22 @@ class InnerLoopGains:
         return g
 
 
+def per_vehicle(gains: "InnerLoopGains", attitude_scale, rate_scale) -> np.ndarray:
+    """(N_GAINS, N) gains for a batch of N vehicles whose roll and pitch loops differ: MC_ROLL_P and
+    MC_PITCH_P times attitude_scale (N,), the roll and pitch rate PIDs (P, I, D) times rate_scale
+    (N,). A VehicleBatch flies them when its `gains` is set to this array (a campaign's spread of
+    inner loops: the attitude P sets the speed, the rate loop's share of the bandwidth the
+    overshoot)."""
+    a = np.asarray(attitude_scale, dtype=float)
+    r = np.broadcast_to(np.asarray(rate_scale, dtype=float), a.shape)
+    g = np.repeat(gains.packed()[:, None], a.shape[0], axis=1)
+    for k in (G_ROLL_P, G_PITCH_P):
+        g[k] *= a
+    for k in (G_RR_P, G_RR_I, G_RR_D, G_PR_P, G_PR_I, G_PR_D):
+        g[k] *= r
+    return np.ascontiguousarray(g)
+
+
 @njit
 def tilt_first(S, D, red, mix):
     """First pass, every vehicle: the reduced desired attitude (the shortest rotation taking the
@@ -109,7 +156,7 @@ def yaw_weight(mix, weight):
     PX4 writes it cos(w acos(mw)), sin(w asin(mz)); for the unit pure-yaw quaternion with mw >= 0
     both angles are atan2(mz, mw)."""
     for i in range(mix.shape[1]):
-        half = math.atan2(mix[1, i], mix[0, i]) * weight
+        half = math.atan2(mix[1, i], mix[0, i]) * _at(weight, i)
         mix[0, i], mix[1, i] = math.cos(half), math.sin(half)
 
 
@@ -145,11 +192,13 @@ def rates_and_mix(S, D, red, mix, thrust_sp, rates_in, use_rates, armed, C, roto
     rate integrators, the previous gyro and the filters' delay elements; disarmed vehicles get
     zeros everywhere."""
     inv_dt = 1.0 / dt
-    lim = g[G_INT_LIM]
-    gb0, ga1, ga2, gby = butter2(g[G_GYRO_CUT], dt)
-    db0, da1, da2, dby = butter2(g[G_DGYRO_CUT], dt)
-    alloc = g[G_ALLOC_RP]
+    # The filters' cutoffs and the allocation are the batch's (vehicle 0's): what varies per
+    # vehicle in a campaign is the loops' gains.
+    gb0, ga1, ga2, gby = butter2(_gain(g, G_GYRO_CUT, 0), dt)
+    db0, da1, da2, dby = butter2(_gain(g, G_DGYRO_CUT, 0), dt)
+    alloc = _gain(g, G_ALLOC_RP, 0)
     for i in range(S.shape[1]):
+        lim = _gain(g, G_INT_LIM, i)
         qw, qx, qy, qz = S[6, i], S[7, i], S[8, i], S[9, i]
         w0, w1, w2 = S[10, i], S[11, i], S[12, i]
         on = armed[i] != 0.0
@@ -169,16 +218,17 @@ def rates_and_mix(S, D, red, mix, thrust_sp, rates_in, use_rates, armed, C, roto
         ew, ex, ey, ez = quat_mul(qw, -qx, -qy, -qz, fw, fx, fy, fz)
         sg = -2.0 if ew < 0.0 else 2.0
         given = use_rates[i] != 0.0
-        r0 = rates_in[0, i] if given else min(g[G_RR_MAX], max(-g[G_RR_MAX], sg * ex * g[G_ROLL_P]))
-        r1 = rates_in[1, i] if given else min(g[G_PR_MAX], max(-g[G_PR_MAX], sg * ey * g[G_PITCH_P]))
-        r2 = rates_in[2, i] if given else min(g[G_YR_MAX], max(-g[G_YR_MAX], sg * ez * g[G_YAW_P]))
+        rm0, rm1, rm2 = _gain(g, G_RR_MAX, i), _gain(g, G_PR_MAX, i), _gain(g, G_YR_MAX, i)
+        r0 = rates_in[0, i] if given else min(rm0, max(-rm0, sg * ex * _gain(g, G_ROLL_P, i)))
+        r1 = rates_in[1, i] if given else min(rm1, max(-rm1, sg * ey * _gain(g, G_PITCH_P, i)))
+        r2 = rates_in[2, i] if given else min(rm2, max(-rm2, sg * ez * _gain(g, G_YAW_P, i)))
         e0, e1, e2 = r0 - f0, r1 - f1, r2 - f2
-        tr = g[G_RR_P] * e0 + C[0, i] - g[G_RR_D] * a0
-        tp = g[G_PR_P] * e1 + C[1, i] - g[G_PR_D] * a1
-        ty = g[G_YR_P] * e2 + C[2, i] - g[G_YR_D] * a2
-        i0 = min(lim, max(-lim, C[0, i] + g[G_RR_I] * e0 * dt))
-        i1 = min(lim, max(-lim, C[1, i] + g[G_PR_I] * e1 * dt))
-        i2 = min(lim, max(-lim, C[2, i] + g[G_YR_I] * e2 * dt))
+        tr = _gain(g, G_RR_P, i) * e0 + C[0, i] - _gain(g, G_RR_D, i) * a0
+        tp = _gain(g, G_PR_P, i) * e1 + C[1, i] - _gain(g, G_PR_D, i) * a1
+        ty = _gain(g, G_YR_P, i) * e2 + C[2, i] - _gain(g, G_YR_D, i) * a2
+        i0 = min(lim, max(-lim, C[0, i] + _gain(g, G_RR_I, i) * e0 * dt))
+        i1 = min(lim, max(-lim, C[1, i] + _gain(g, G_PR_I, i) * e1 * dt))
+        i2 = min(lim, max(-lim, C[2, i] + _gain(g, G_YR_I, i) * e2 * dt))
         # Mixer (rotor positions in dynamics.py's docstring): roll/pitch first; shift the collective to fit, then
         # yaw gets what is left.
         t = min(1.0, max(0.0, thrust_sp[i]))

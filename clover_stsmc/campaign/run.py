@@ -16,10 +16,10 @@ from ..errors import UserError
 from .batch import fly
 from .spec import PARAMS, Campaign, flight_set, trajectory_of
 
-METRICS = ("rms_error_m", "max_error_m", "settling_time_s", "control_tv_per_s", "crashed",
+METRICS = ("rms_error_m", "rms_given_m", "max_error_m", "settling_time_s", "control_tv_per_s", "crashed",
            "tilt_sp_p95_deg", "peak_hz", "peak_ratio")
-GAIN_COLS = ("c1", "k1", "k2", "L", "eps_m")
-COLUMNS = (["task", "flight", "controller", "gain_point"] + list(PARAMS) + ["disturbance_phase_rad"]
+GAIN_COLS = ("c1", "k1", "k2", "L", "eps_m", "C", "lead_s", "beta")
+COLUMNS = (["task", "flight", "controller", "gain_point"] + list(PARAMS) + ["disturbance_phase_rad", "wind_direction_rad"]
            + [f"gain_{k}" for k in GAIN_COLS] + list(METRICS))
 
 
@@ -31,20 +31,23 @@ def run_task(c: Campaign, task: tuple) -> list[list]:
     tid, controller, gp, lo, hi = task
     params = c.draw()
     gains = c.gain_points()[gp] if controller == "stsmc" else {}
-    fs = flight_set(params, lo, hi, gains)
+    fs = flight_set(params, lo, hi, gains, c.airframe)
     rates = params["loop_rate_hz"][lo:hi]
     m = {k: np.empty(hi - lo, dtype=bool if k == "crashed" else float) for k in METRICS}
+    from sitl.vehicle import load_airframe
+
+    af = load_airframe(c.airframe)
     for r in np.unique(rates):  # one batch per loop rate: the N flights of a batch share the clock
         idx = np.flatnonzero(rates == r)
         part = fly(controller, trajectory_of(c), c.duration_s, fs.take(idx), ControlConfig(rate_hz=float(r)),
-                   seed=(c.seed * 100_003 + tid) * 1_009 + int(round(r)))
+                   seed=(c.seed * 100_003 + tid) * 1_009 + int(round(r)), airframe=af)
         for k in METRICS:
             m[k][idx] = part[k]
     rows = []
     for i in range(hi - lo):
         f = lo + i
         rows.append([tid, f, controller, gp] + [float(params[k][f]) for k in PARAMS]
-                    + [float(params["disturbance_phase_rad"][f])]
+                    + [float(params["disturbance_phase_rad"][f]), float(params["wind_direction_rad"][f])]
                     + [gains.get(k, "") for k in GAIN_COLS]
                     + [float(m[k][i]) if k != "crashed" else int(m[k][i]) for k in METRICS])
     return rows
@@ -179,7 +182,11 @@ def summary(res: dict) -> list[dict]:
         rms = res["rms_error_m"][m]
         ok = np.isfinite(rms)
         good = rms[ok]
+        given = res["rms_given_m"][m][ok] if "rms_given_m" in res else good
         out.append({"controller": ctrl, "gain_point": gp, "flights": int(m.sum()),
+                    "median_given_cm": float(np.median(given) * 100) if given.size else math.inf,
+                    "p95_given_cm": float(np.percentile(given, 95) * 100) if given.size else math.inf,
+                    "worst_given_cm": float(given.max() * 100) if given.size else math.inf,
                     "median_cm": float(np.median(good) * 100) if good.size else math.inf,
                     "p95_cm": float(np.percentile(good, 95) * 100) if good.size else math.inf,
                     "worst_cm": float(good.max() * 100) if good.size else math.inf,
@@ -194,17 +201,26 @@ def summary(res: dict) -> list[dict]:
 
 
 def summary_table(rows: list[dict]) -> str:
-    head = (f"{'controller':<10} {'gains':<34} {'flights':>7} {'median':>8} {'p95':>8} {'worst':>8} {'fail':>6} "
+    """The figures per gain point; with an estimator in the campaign (the position given differs
+    from the truth) the RMS on the position given too, which `tune` ranks by."""
+    given = any(r.get("p95_given_cm", r["p95_cm"]) != r["p95_cm"] for r in rows)
+    head = (f"{'controller':<10} {'gains':<44} {'flights':>7} {'median':>8} {'p95':>8} {'worst':>8} {'fail':>6} "
             f"{'TV/s':>7} {'tilt95':>7} {'peak':>13}")
+    if given:
+        head += f" {'given: median':>14} {'p95':>8} {'worst':>8}"
     lines = [head]
     for r in rows:
         g = ", ".join(f"{k}={v:g}" for k, v in r["gains"].items()) or "default"
         peak = f"{r['peak_ratio']:>5.0f}x@{r['peak_hz']:.2f}Hz" if math.isfinite(r["peak_ratio"]) else "-"
-        lines.append(f"{r['controller']:<10} {g[:34]:<34} {r['flights']:>7} {r['median_cm']:>6.2f}cm {r['p95_cm']:>6.2f}cm "
+        lines.append(f"{r['controller']:<10} {g[:44]:<44} {r['flights']:>7} {r['median_cm']:>6.2f}cm {r['p95_cm']:>6.2f}cm "
                      f"{r['worst_cm']:>6.1f}cm {r['failure_rate'] * 100:>5.1f}% {r['median_tv']:>7.1f} "
-                     f"{r['tilt_p95_deg']:>5.1f}deg {peak:>13}")
-    lines.append("(medians over the flights: TV/s the control's total variation, tilt95 the tilt setpoint's p95, "
-                 "peak the strongest 0.5-3 Hz line of u over the band's median level)")
+                     f"{r['tilt_p95_deg']:>5.1f}deg {peak:>13}"
+                     + (f" {r['median_given_cm']:>12.2f}cm {r['p95_given_cm']:>6.2f}cm {r['worst_given_cm']:>6.1f}cm"
+                        if given else ""))
+    lines.append("(RMS error of the true position; medians over the flights: TV/s the control's total variation, "
+                 "tilt95 the tilt setpoint's p95, peak the strongest 0.5-3 Hz line of u over the band's median level"
+                 + ("; given: the RMS error of the position the node is given, the estimate, as PX4 scores its own "
+                    "controller" if given else "") + ")")
     return "\n".join(lines)
 
 
@@ -217,19 +233,31 @@ def tune(rows: list[dict], tv_max: float, tilt_p95_max_deg: float = math.inf,
         return bound == math.inf or x <= bound  # NaN > bound and NaN <= bound are both False
     cands = [r for r in rows if r["controller"] == "stsmc" and r["failure_rate"] == 0 and r["median_tv"] <= tv_max
              and within(r["tilt_p95_deg"], tilt_p95_max_deg) and within(r["peak_ratio"], peak_ratio_max)]
-    return min(cands, key=lambda r: r["p95_cm"]) if cands else None
+    # The p95 on the position the node is given: the estimator's slow error, common to every gain
+    # point and invisible to all, would otherwise rank them (equal to the truth's without an estimator).
+    return min(cands, key=lambda r: r.get("p95_given_cm", r["p95_cm"])) if cands else None
 
 
 def tuned_config_text(best: dict, c: Campaign) -> str:
+    """The gain point as a configuration: C, lead_s and beta on x and y, z the shipped default's
+    (as the campaign flew them)."""
     g = dict(best["gains"])
+    d = ControlConfig()
     lines = [f"# from `clover-stsmc campaign --tune {c.source}`: p95 {best['p95_cm']:.2f} cm, median "
-             f"{best['median_cm']:.2f} cm, TV {best['median_tv']:.1f}/s, tilt-setpoint p95 {best['tilt_p95_deg']:.1f} deg, "
+             f"{best['median_cm']:.2f} cm (on the position given: {best['p95_given_cm']:.2f}, "
+             f"{best['median_given_cm']:.2f} cm), TV {best['median_tv']:.1f}/s, tilt-setpoint p95 {best['tilt_p95_deg']:.1f} deg, "
              f"0.5-3 Hz peak {best['peak_ratio']:.1f}x over {best['flights']} flights",
              "control:"]
     if "L" in g:
         lines.append(f"  disturbance_rate_bound_mps3: {g.pop('L'):g}")
     if "c1" in g:
         lines.append(f"  c1: {g.pop('c1'):g}")
+    for key, field_name in (("C", "sta_rate_bound_mps3"), ("lead_s", "inner_loop_lead_s"), ("beta", "sta_linear_beta")):
+        if key in g:
+            z = getattr(d, field_name)
+            z = best["gains"].get("L", d.disturbance_rate_bound_mps3[2]) if z is None else z[2]
+            v = g.pop(key)
+            lines.append(f"  {field_name}: [{v:g}, {v:g}, {z:g}]")
     if g:
         lines.append("  gains: {" + ", ".join(f"{k}: {v:g}" for k, v in g.items()) + "}")
     return "\n".join(lines) + "\n"

@@ -25,9 +25,20 @@ PARAMS = {  # name: (default, low, high)
     "mass_scale": (1.0, 0.5, 2.0),
     "hover_error": (0.0, -0.5, 0.5),
     "loop_rate_hz": (100.0, 10.0, 250.0),  # the controller's; at most the physics' 250 Hz
+    # The real world's spread (issue 12). Each left out costs no draw, so older campaigns fly as before.
+    "inner_t63_s": (0.0, 0.0, 0.5),  # the attitude step's t63; 0: PX4's default gains as they are
+    "inner_overshoot": (0.0, 0.0, 0.5),  # its overshoot (0.1 = 10 %), with inner_t63_s
+    "estimator_scale": (0.0, 0.0, 5.0),  # times PX4 SIH's estimate error (slow, white, delay); 0: truth
+    "link_delay_s": (0.0, 0.0, 0.2),  # each way: pose and attitude to the node, setpoints back
+    "wind_mps": (0.0, 0.0, 15.0),  # mean wind, horizontal, in a random direction per flight
+    "wind_gust_std_mps": (0.0, 0.0, 5.0),  # Dryden-like gusts' std on each horizontal axis
+    "wind_gust_std_z_mps": (0.0, 0.0, 5.0),  # ... and the vertical one
+    "wind_gust_tau_s": (2.0, 0.1, 100.0),  # their correlation time (Dryden's L / V)
 }
 SETTINGS = ("loop_rate_hz",)  # drawn from a few values, not a continuum: each value flies as its own batch
-GAIN_KEYS = ("c1", "k1", "k2", "L", "eps_m")
+GAIN_KEYS = ("c1", "k1", "k2", "L", "eps_m", "C", "lead_s", "beta")
+GAIN_ZERO_OK = ("lead_s", "beta")  # 0 is a value (no lead, the plain STA), not a missing gain
+AIRFRAMES = ("clover4", "sih")
 TRAJECTORIES = ("helix", "circle", "hover")
 
 
@@ -63,6 +74,7 @@ class Campaign:
     tilt_p95_max_deg: float = math.inf  # --tune: the tilt setpoint's p95 (median over the flights)
     peak_ratio_max: float = math.inf  # --tune: u's strongest 0.5-3 Hz line over the band's median level
     map_axes: tuple = ("noise_m", "latency_s")
+    airframe: str = "clover4"
     source: str = "<campaign>"
 
     def gain_points(self) -> list[dict]:
@@ -80,6 +92,10 @@ class Campaign:
             lo, hi = PARAMS[name][1], PARAMS[name][2]
             out[name] = np.clip(d.draw(rng, self.flights), lo, hi)
         out["disturbance_phase_rad"] = rng.uniform(0, 2 * math.pi, self.flights)
+        if "wind_mps" in self.draws:  # after every older draw: those stay as they were
+            out["wind_direction_rad"] = rng.uniform(0, 2 * math.pi, self.flights)
+        else:
+            out["wind_direction_rad"] = np.zeros(self.flights)
         return out
 
     def tasks(self) -> list[tuple]:
@@ -95,10 +111,21 @@ class Campaign:
         return out
 
 
-def flight_set(params: dict, lo: int, hi: int, gains: dict) -> FlightSet:
+def flight_set(params: dict, lo: int, hi: int, gains: dict, airframe: str = "clover4",
+               physics_hz: float = 250.0) -> FlightSet:
     n = hi - lo
     sl = slice(lo, hi)
     g = {k: np.full(n, float(v)) for k, v in gains.items()}
+    t63, over = params["inner_t63_s"][sl], params["inner_overshoot"][sl]
+    att, rate = np.ones(n), np.ones(n)
+    drawn = t63 > 0
+    if np.any(drawn):
+        from .inner import gains_for
+
+        att[drawn], rate[drawn], _, _ = gains_for(airframe, t63[drawn], over[drawn], physics_hz)
+    direction = params["wind_direction_rad"][sl]
+    speed = params["wind_mps"][sl]
+    gust_xy, gust_z = params["wind_gust_std_mps"][sl], params["wind_gust_std_z_mps"][sl]
     return FlightSet(
         dist_amp_mps2=params["disturbance_scale"][sl, None] * PAPER_DIRECTION[None, :],
         dist_omega_rad_s=params["disturbance_omega_rad_s"][sl].copy(),
@@ -106,7 +133,12 @@ def flight_set(params: dict, lo: int, hi: int, gains: dict) -> FlightSet:
         gust_std_mps2=params["gust_std_mps2"][sl].copy(), gust_tau_s=params["gust_tau_s"][sl].copy(),
         noise_m=params["noise_m"][sl].copy(), latency_s=params["latency_s"][sl].copy(),
         pose_rate_hz=params["pose_rate_hz"][sl].copy(), mass_scale=params["mass_scale"][sl].copy(),
-        hover_error=params["hover_error"][sl].copy(), gains=g)
+        hover_error=params["hover_error"][sl].copy(), gains=g,
+        wind_ned_mps=np.stack([speed * np.cos(direction), speed * np.sin(direction), np.zeros(n)], axis=1),
+        wind_gust_std_mps=np.stack([gust_xy, gust_xy, gust_z], axis=1),
+        wind_gust_tau_s=params["wind_gust_tau_s"][sl].copy(),
+        inner_attitude_scale=att, inner_rate_scale=rate,
+        estimator_scale=params["estimator_scale"][sl].copy(), link_delay_s=params["link_delay_s"][sl].copy())
 
 
 def _dist(f: Fields, key: str) -> Dist:
@@ -159,9 +191,11 @@ def parse_campaign(data, source: str) -> Campaign:
         v = gf.raw(k)
         if k not in GAIN_KEYS:
             continue
+        low_ok = (lambda x: x >= 0) if k in GAIN_ZERO_OK else (lambda x: x > 0)
         if not isinstance(v, list) or not v or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0 for x in v):
-            gf.fail(k, "must be a list of positive numbers (the grid's values)")
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and low_ok(x) for x in v):
+            gf.fail(k, "must be a list of " + ("non-negative" if k in GAIN_ZERO_OK else "positive")
+                    + " numbers (the grid's values)")
         gains[k] = [float(x) for x in v]
     gf.done()
     axes = f.raw("map", ["noise_m", "latency_s"])
@@ -179,7 +213,7 @@ def parse_campaign(data, source: str) -> Campaign:
         tilt_p95_max_deg=f.number("tilt_p95_max_deg", math.inf, 0, 90, lo_open=True) if f.has("tilt_p95_max_deg")
         else math.inf,
         peak_ratio_max=f.number("peak_ratio_max", math.inf, 1, math.inf) if f.has("peak_ratio_max") else math.inf,
-        map_axes=tuple(axes), source=source,
+        map_axes=tuple(axes), airframe=f.choice("airframe", "clover4", AIRFRAMES), source=source,
     )
     f.done()
     npoints = len(c.gain_points())
