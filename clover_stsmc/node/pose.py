@@ -48,7 +48,7 @@ class MavlinkPose:
 
     def __init__(self, link):
         self._new: list[PoseMeasurement] = []
-        link.listeners.append(self._on_message)
+        link.listen(self._on_message, ("LOCAL_POSITION_NED",))
 
     def _on_message(self, msg, now: float):
         if msg.get_type() == "LOCAL_POSITION_NED":
@@ -129,9 +129,13 @@ class ArucoPose:
     # first accepted frame, PX4's own local position (optical flow + rangefinder on the Clover)
     # stands in, for pre-flight and the first metres of the climb, never longer than this after arming.
     PX4_FALLBACK_AFTER_ARMING_S = 10.0
-    # Worker: how long it sleeps when no frame is waiting (small against a 25 ms frame period),
-    # and how many poses it keeps for poll() (a stalled loop loses the oldest, never grows memory).
+    # Worker: a live camera (capture.wait) wakes it when bytes or a frame arrive, at the latest
+    # after WAIT_S (to notice close()); a source without wait() (an image folder on the node's
+    # clock) is looked at every IDLE_S (small against a 25 ms frame period). Polling a live camera
+    # every 2 ms cost 460 wake-ups a second. It keeps QUEUE_LEN poses for poll() (a stalled loop
+    # loses the oldest, never grows memory).
     IDLE_S = 0.002
+    WAIT_S = 0.05
     QUEUE_LEN = 8
 
     def __init__(self, capture, estimator, link=None, forward_to_px4: bool = True, rescale: bool = False,
@@ -149,8 +153,12 @@ class ArucoPose:
         self._armed_t = None
         self._px4: list[PoseMeasurement] = []
         if link is not None:
-            link.listeners.append(self._on_message)
+            link.listen(self._on_message, ("LOCAL_POSITION_NED",))
         self._thread = None
+        # Detection runs on one thread: OpenCV's own pool (a thread per core) bought no time per
+        # frame here and spent 0.016 core on its hand-offs, on the cores the loop needs.
+        import cv2
+        cv2.setNumThreads(1)
         if threaded:
             if clock is None:
                 raise ValueError("a threaded ArucoPose reads the clock itself: pass clock=")
@@ -236,11 +244,15 @@ class ArucoPose:
         return self._accept(got[0].t_s, got[1])
 
     def _work(self):
+        wait = getattr(self.capture, "wait", None)
         try:
             while not self._stop.is_set():
                 got = self._estimate(self._clock.now())
                 if got is None:
-                    self._stop.wait(self.IDLE_S)
+                    if wait is not None:
+                        wait(self.WAIT_S)
+                    else:
+                        self._stop.wait(self.IDLE_S)
                 elif got[1] is not None:
                     with self._lock:
                         self._ready.append((got[0].t_s, got[1]))

@@ -13,6 +13,7 @@ keep up.
 
 from __future__ import annotations
 
+import select
 import socket
 import struct
 import threading
@@ -96,6 +97,17 @@ class SitlCamera:
             out.append(Frame(img, now - age, seq))
         return out
 
+    def wait(self, timeout_s: float):
+        """Until bytes arrive (maybe a frame's first part only) or timeout_s: the pose worker
+        sleeps here instead of polling every few ms."""
+        if self.sock is None:
+            time.sleep(min(timeout_s, 0.01))  # not connected: poll() retries the connection
+            return
+        try:
+            select.select([self.sock], [], [], timeout_s)
+        except (OSError, ValueError):
+            time.sleep(min(timeout_s, 0.01))  # closed meanwhile: poll() says so
+
     def close(self):
         if self.sock is not None:
             self.sock.close()
@@ -170,6 +182,7 @@ class OpenCVCapture:
         fps = self.cap.get(cv2.CAP_PROP_FPS)
         self.file_period_s = 1.0 / fps if realtime_file and fps and fps > 0 else 0.0
         self._lock = threading.Lock()
+        self._fresh = threading.Condition(self._lock)  # a frame is in, or the stream ended
         self._latest: Frame | None = None
         self.dropped = 0
         self.ended = False
@@ -184,7 +197,9 @@ class OpenCVCapture:
             ok, img = self.cap.read()
             t = self.clock.now() - self.delay_s
             if not ok:
-                self.ended = True
+                with self._lock:
+                    self.ended = True
+                    self._fresh.notify_all()
                 return
             if img.ndim == 3:
                 img = self._cv2.cvtColor(img, self._cv2.COLOR_BGR2GRAY)
@@ -193,6 +208,7 @@ class OpenCVCapture:
                 if self._latest is not None:
                     self.dropped += 1
                 self._latest = Frame(img, t, seq)
+                self._fresh.notify_all()
             if self.file_period_s:
                 self.clock.sleep_until(self.clock.now() + self.file_period_s)
 
@@ -200,6 +216,11 @@ class OpenCVCapture:
         with self._lock:
             f, self._latest = self._latest, None
         return [f] if f is not None else []
+
+    def wait(self, timeout_s: float):
+        """Until a frame is in (or the stream ended), at most timeout_s."""
+        with self._lock:
+            self._fresh.wait_for(lambda: self._latest is not None or self.ended, timeout_s)
 
     def close(self):
         self._stop = True
