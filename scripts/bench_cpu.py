@@ -18,8 +18,11 @@ Setups:
 
 The runs alternate between the pose sources (a loaded machine drifts; compare within one run).
 Per tick = CPU s / FLY ticks. Per frame = what the camera run costs above the no-camera runs' per
-tick cost (mean of this invocation's no-camera runs of the same setup), over the poses it accepted.
-Each command is printed before it runs.
+tick cost (mean of this invocation's no-camera runs of the same setup and tree), over the poses it
+accepted. Each command is printed before it runs.
+
+`--tree A B`: run the code of source folders A and B (copies of the repository, e.g. before and
+after a change) alternately, each run importing clover_stsmc and sitl from its folder.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ sys.path.insert(0, str(ROOT))
 from clover_stsmc.node.log import read_log  # noqa: E402
 from clover_stsmc.node.run import UdpPorts, free_tcp_port, map_centre_ned  # noqa: E402
 
+SIM_PINNED = ["--estimator", "truth", "--airframe", "clover4"]  # the same simulator whatever the defaults
 TRANSITION = re.compile(r"\[\s*([-\d.]+) s\] (\w+) -> (\w+):")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
@@ -51,7 +55,13 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+TREE: str | None = None  # --tree: the source folder the runs import clover_stsmc and sitl from
+
+
 def cli() -> list[str]:
+    if TREE is not None:
+        return [sys.executable, "-c", "import sys; sys.path.insert(0, sys.argv.pop(1)); "
+                "from clover_stsmc.cli import main; sys.exit(main())", TREE]
     exe = Path(sys.executable).with_name("clover-stsmc")
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "clover_stsmc"]
 
@@ -65,15 +75,17 @@ def fly_args(args, log_path: Path) -> list[str]:
             "--log", str(log_path)]
 
 
-def run_one(args, setup: str, pose: str, tmp: Path, k: int) -> dict:
-    log_path = tmp / f"{setup}-{pose}-{k}.csv"
+def run_one(args, setup: str, pose: str, tmp: Path, k: int, tree: str | None = None) -> dict:
+    global TREE
+    TREE = tree
+    log_path = tmp / f"{setup}-{pose}-{k}-{Path(tree or 'main').name}.csv"
     sim = None
     if setup == "dry":
-        cmd = cli() + ["fly", "--sitl", "--pose", pose] + fly_args(args, log_path)
+        cmd = cli() + ["fly", "--sitl", "--pose", pose] + SIM_PINNED + fly_args(args, log_path)
     else:
         ports = UdpPorts(2)
         node_port, sim_port = ports.ports
-        sim_cmd = cli() + ["sitl", "--bind", f"127.0.0.1:{sim_port}", "--remote", f"127.0.0.1:{node_port}"]
+        sim_cmd = cli() + ["sitl", "--bind", f"127.0.0.1:{sim_port}", "--remote", f"127.0.0.1:{node_port}"] + SIM_PINNED
         node_pose = "mavlink" if pose == "sitl" else pose
         cmd = cli() + ["fly", "--connection", f"udpin:127.0.0.1:{node_port}", "--pose", node_pose]
         if pose == "aruco":
@@ -86,7 +98,7 @@ def run_one(args, setup: str, pose: str, tmp: Path, k: int) -> dict:
         say(sim_cmd)
         sim = subprocess.Popen(sim_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     say(cmd)
-    out = open(tmp / f"{setup}-{pose}-{k}.out", "w+")
+    out = open(log_path.with_suffix(".out"), "w+")
     proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE, text=True, bufsize=1)
     t_in = t_out = c_in = c_out = None
     said = []
@@ -116,7 +128,7 @@ def run_one(args, setup: str, pose: str, tmp: Path, k: int) -> dict:
     poses = sum(1 for i in fly if log["meas_x_m"][i] != "")
     flight_s = t_out - t_in
     cpu = c_out - c_in
-    return {"setup": setup, "pose": pose, "run": k, "flight_s": flight_s, "cpu_s": cpu, "ticks": len(fly),
+    return {"tree": Path(tree).name if tree else "", "setup": setup, "pose": pose, "run": k, "flight_s": flight_s, "cpu_s": cpu, "ticks": len(fly),
             "poses": poses, "rate_hz": len(fly) / flight_s, "cpu_per_s": cpu / flight_s,
             "per_tick_ms": cpu / len(fly) * 1e3, "exit": proc.returncode}
 
@@ -130,28 +142,33 @@ def main():
     ap.add_argument("--trajectory", default="helix")
     ap.add_argument("--duration-s", type=float, default=30.0)
     ap.add_argument("--rate-hz", type=float, default=100.0)
+    ap.add_argument("--tree", nargs="+", default=[None],
+                    help="source folders to run (A/B of two versions, alternated run by run); default: the "
+                         "installed clover-stsmc")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as d:
         for k in range(1, args.runs + 1):
             for setup in args.setup:
                 for pose in args.pose:
-                    r = run_one(args, setup, pose, Path(d), k)
-                    print(f"  {setup} {pose} run {k}: {r['cpu_per_s']:.3f} CPU s per flight s, "
-                          f"{r['rate_hz']:.1f} Hz, exit {r['exit']}", flush=True)
-                    rows.append(r)
+                    for tree in args.tree:
+                        r = run_one(args, setup, pose, Path(d), k, tree)
+                        print(f"  {r['tree']} {setup} {pose} run {k}: {r['cpu_per_s']:.3f} CPU s per flight s, "
+                              f"{r['rate_hz']:.1f} Hz, exit {r['exit']}", flush=True)
+                        rows.append(r)
     load = os.getloadavg()
     print(f"\nload average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {os.cpu_count()} CPUs")
-    print(f"{'setup':<6} {'pose source':<12} {'run':>3} {'flight s':>8} {'loop rate':>9} {'CPU s/flight s':>14} "
+    print(f"{'tree':<8} {'setup':<6} {'pose source':<12} {'run':>3} {'flight s':>8} {'loop rate':>9} {'CPU s/flight s':>14} "
           f"{'per tick':>9} {'poses/s':>7} {'per frame':>10}")
     for r in rows:
-        base = [b["per_tick_ms"] for b in rows if b["setup"] == r["setup"] and b["pose"] == "sitl"]
+        base = [b["per_tick_ms"] for b in rows if b["setup"] == r["setup"] and b["pose"] == "sitl"
+                and b["tree"] == r["tree"]]
         frame = ""
         if r["pose"] == "aruco" and base and r["poses"]:
             above_ms = r["cpu_s"] * 1e3 - sum(base) / len(base) * r["ticks"]
             frame = f"{above_ms / r['poses']:.2f} ms"
         pose = "mavlink" if r["setup"] == "wall" and r["pose"] == "sitl" else r["pose"]
-        print(f"{r['setup']:<6} {pose:<12} {r['run']:>3} {r['flight_s']:8.1f} {r['rate_hz']:7.1f}Hz "
+        print(f"{r['tree']:<8} {r['setup']:<6} {pose:<12} {r['run']:>3} {r['flight_s']:8.1f} {r['rate_hz']:7.1f}Hz "
               f"{r['cpu_per_s']:14.3f} {r['per_tick_ms']:6.2f} ms {r['poses'] / r['flight_s']:7.1f} {frame:>10}")
 
 

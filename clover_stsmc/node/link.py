@@ -8,11 +8,19 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 from collections import deque
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")  # PX4 speaks MAVLink 2; pymavlink reads this at import
 from pymavlink import mavutil  # noqa: E402
+
+from pymavlink.generator.mavcrc import x25crc  # noqa: E402
+
+try:  # pymavlink's own fast CRC (the fastcrc wheel) when installed, else its Python one
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - pymavlink works without it, slower
+    _mcrf4xx = None
 
 from ..errors import UserError  # noqa: E402
 from ..px4_modes import CODES  # noqa: E402
@@ -22,6 +30,71 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier without t
     os.environ["MAVLINK20"] = "1"
     mavutil.set_dialect("common")
 M = mavutil.mavlink
+
+
+# What Link._handle reads. A listener registered with listen(fn, wants) adds its own; one appended
+# to `listeners` directly (selfcheck's, which reads everything) gets every message decoded.
+HANDLED = ("HEARTBEAT", "TIMESYNC", "ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET", "EXTENDED_SYS_STATE",
+           "SYS_STATUS", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK")
+MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
+HEADER_V1, HEADER_V2, SIGNATURE_LEN = 6, 10, 13
+
+
+def msg_ids(names) -> frozenset:
+    return frozenset(getattr(M, f"MAVLINK_MSG_ID_{n}") for n in names)
+
+
+def take_frames(buf: bytearray) -> list[tuple[int, int, bytearray | None]]:
+    """Whole MAVLink frames off the front of `buf` (consumed; a partial frame stays for the next
+    bytes): (msg id, system id, the frame), the frame None where its CRC is unknown (a message
+    this dialect does not define). Bytes before a start marker, and a marker whose frame fails
+    its CRC (a marker byte inside other data), are dropped a byte at a time, as pymavlink's
+    robust parser does. Only the header and the CRC are read: what the node does not use is
+    dropped here without being decoded (pymavlink's decode costs ~90 us a message here)."""
+    out = []
+    i, n = 0, len(buf)
+    while i < n:
+        magic = buf[i]
+        if magic != MAGIC_V2 and magic != MAGIC_V1:
+            a, b = buf.find(MAGIC_V2, i), buf.find(MAGIC_V1, i)
+            i = n if a < 0 and b < 0 else (b if a < 0 else a if b < 0 else min(a, b))
+            continue
+        hdr = HEADER_V2 if magic == MAGIC_V2 else HEADER_V1
+        if n - i < hdr:
+            break
+        length = buf[i + 1]
+        if magic == MAGIC_V2:
+            flags = buf[i + 2]
+            if flags & ~M.MAVLINK_IFLAG_SIGNED:  # no such frame: a marker byte in other data
+                i += 1
+                continue
+            msg_id = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+            sysid = buf[i + 5]
+            total = hdr + length + 2 + (SIGNATURE_LEN if flags & M.MAVLINK_IFLAG_SIGNED else 0)
+        else:
+            msg_id, sysid = buf[i + 5], buf[i + 3]
+            total = hdr + length + 2
+        if n - i < total:
+            break
+        kind = M.mavlink_map.get(msg_id)
+        if kind is None:
+            out.append((msg_id, sysid, None))
+            i += total
+            continue
+        end = i + hdr + length
+        if _mcrf4xx is not None:
+            crc = _mcrf4xx(bytes((kind.crc_extra,)), _mcrf4xx(bytes(buf[i + 1:end]), 0xFFFF))
+        else:
+            c = x25crc(buf[i + 1:end])
+            c.accumulate(bytes((kind.crc_extra,)))
+            crc = c.crc
+        if crc != buf[end] | (buf[end + 1] << 8):
+            i += 1
+            continue
+        out.append((msg_id, sysid, buf[i:i + total]))
+        i += total
+    del buf[:i]
+    return out
 
 
 def result_name(result: int) -> str:
@@ -113,6 +186,12 @@ class Link:
         self._hb_next = -math.inf
         self._hb_period = 1.0 / heartbeat_hz
         self.listeners = []  # callables(msg, now) for pose sources that read MAVLink
+        self._listener_wants: dict = {}  # listener -> the message ids it reads (see listen)
+        self._wanted: frozenset | None = None  # ids decoded; None: every message
+        self._wanted_for = None  # the listeners _wanted was worked out for
+        self._signed = signing_key is not None
+        self._rx = bytearray()  # received bytes not yet framed (a serial or TCP read ends anywhere)
+        self.skipped = 0  # frames dropped undecoded: nobody reads them
         # TIMESYNC: PX4's clock = ours + offset, so the vision estimates carry PX4's time base.
         self.px4_offset_s: float | None = None
         self._ts_next = -math.inf
@@ -130,15 +209,46 @@ class Link:
             ts1 = int(now * 1e9)
             self._ts_sent[ts1] = now
             self.conn.mav.timesync_send(0, ts1)
-        for _ in range(2000):
+        wanted = self._wanted_ids()
+        mav = self.conn.mav
+        for _ in range(2000):  # reads: a datagram each on UDP, what is waiting on serial and TCP
             try:
-                msg = self.conn.recv_msg()
-            except (OSError, ValueError, IndexError, TypeError):
-                continue  # a malformed frame (robust_parsing): the next one may be fine
-            if msg is None:
+                data = self.conn.recv(4096)
+            except OSError:
                 break
-            self._handle(msg, now)
+            if not data:
+                break
+            self._rx += data
+            for msg_id, sysid, frame in take_frames(self._rx):
+                if frame is None:
+                    continue
+                if wanted is not None and msg_id not in wanted:
+                    # Still proof the autopilot is there (its CRC held; unsigned links only).
+                    self.skipped += 1
+                    if sysid == self.target_system:
+                        self.tel.rx_t = now
+                    continue
+                try:
+                    msg = mav.decode(frame)
+                except (M.MAVError, ValueError, IndexError, TypeError, struct.error):
+                    continue  # a frame pymavlink refuses (a bad signature, a malformed payload)
+                self._handle(msg, now)
         self._retry(now)
+
+    def listen(self, listener, wants):
+        """Hand `listener(msg, now)` every message of the types named in `wants` (besides what
+        Link reads itself); the others are dropped undecoded while every listener said what it
+        wants. Signed links decode everything: the signature is checked in the decode."""
+        self._listener_wants[listener] = msg_ids(wants)
+        self.listeners.append(listener)
+
+    def _wanted_ids(self) -> frozenset | None:
+        if self._wanted_for != self.listeners:
+            self._wanted_for = list(self.listeners)
+            wants = [self._listener_wants.get(fn) for fn in self.listeners]
+            self._wanted = None if self._signed or any(w is None for w in wants) else \
+                msg_ids(HANDLED).union(*wants)
+        return self._wanted
 
     def _handle(self, msg, now: float):
         kind = msg.get_type()
