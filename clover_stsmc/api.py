@@ -120,14 +120,14 @@ class _Sitl:
     """The simulated PX4 as its own process on free loopback ports, as `fly --sitl` starts it
     (node/run.py dry_run), with its ground truth recorded for tests."""
 
-    def __init__(self, speed: float):
+    def __init__(self, speed: float, extra_args=()):
         from .node import run
 
         ports = run.UdpPorts(3)
         self.node_port, self.truth_port, clock_port = ports.ports
         cmd = run.sitl_command() + ["--bind", "127.0.0.1:0", "--remote", f"127.0.0.1:{self.node_port}",
                                     "--truth-port", str(self.truth_port), "--clock-port", str(clock_port),
-                                    "--speed", str(speed)]
+                                    "--speed", str(speed), *extra_args]
         self._err = tempfile.TemporaryFile(mode="a+b")
         self._said = run.SimSaid(self._err)
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._err)
@@ -166,7 +166,8 @@ class Clover:
 
     def __init__(self, connection: str | None = None, config: Config | str | Path | None = None,
                  sitl: bool = False, speed: float = 1.0, log_path: str | Path | None = None,
-                 controller: str | None = None, quiet: bool = True, takeoff_speed_mps: float = 0.5):
+                 controller: str | None = None, quiet: bool = True, takeoff_speed_mps: float = 0.5,
+                 sitl_estimator: str | None = None, sitl_airframe: str | None = None):
         from .cli import warm_kernels
         from .node import run
         from .node.link import Link, parse_connection
@@ -186,7 +187,9 @@ class Clover:
         self.controller = controller or cfg.control.controller
         warm_kernels(cfg, [self.controller], sitl=sitl, camera=cfg.node.pose == "aruco")
         if sitl:
-            self.sitl = _Sitl(speed)
+            # The simulated PX4 as `fly --sitl` has it: px4-sih and sih unless told (truth, clover4: the clean one).
+            self.sitl = _Sitl(speed, [a for k, v in (("--estimator", sitl_estimator), ("--airframe", sitl_airframe))
+                                      if v for a in (k, v)])
             cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{self.sitl.node_port}"))
             self.clock = self.sitl.clock
         else:

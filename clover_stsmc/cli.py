@@ -150,9 +150,11 @@ def _add_fly(sub):
     p.add_argument("--sitl", action="store_true", help="dry run: start the simulated PX4 and fly against it")
     p.add_argument("--sitl-scenario", default=None, help="simulator scenario YAML for --sitl")
     p.add_argument("--estimator", default=None,
-                   help="--sitl: truth, px4-sih, optical-flow or vision: what the simulated PX4's LOCAL_POSITION_NED carries (px4-sih: an EKF2-like "
-                        "estimate; flies on it with --pose mavlink, the default then)")
-    p.add_argument("--airframe", default=None, help="--sitl: simulated airframe (clover4, sih, or a YAML)")
+                   help="--sitl: truth, px4-sih, optical-flow or vision: what the simulated PX4's LOCAL_POSITION_NED "
+                        "carries (default px4-sih, an EKF2-like estimate, flown with --pose mavlink; truth: the clean "
+                        "simulator, flown on --pose sitl)")
+    p.add_argument("--airframe", default=None, help="--sitl: simulated airframe (default sih, PX4 SIH's quad; clover4, "
+                                                    "or a YAML)")
     p.add_argument("--paper-disturbance", action="store_true", help="--sitl: add the paper's (0.6, 0.4, 0.2) sin t")
     p.add_argument("--speed", default="1", help="--sitl: 1 real time, k faster, max = in-process lockstep")
     p.add_argument("--sim-clock", type=bounded(int, 1, 65535), default=None, metavar="PORT",
@@ -236,6 +238,17 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
     if args.sitl and args.sim_clock is not None:
         raise UserError("--sim-clock is for a simulator started by hand; --sitl runs on its simulator's clock already")
     if args.sitl:
+        if args.speed != "max":
+            try:
+                speed = float(args.speed)
+                assert speed > 0
+            except (ValueError, AssertionError):
+                raise UserError(f"--speed takes a positive number or 'max', got {args.speed!r}")
+        from sitl.scenario import load_scenario
+        sc0 = load_scenario(args.sitl_scenario)
+        est, af = args.estimator or sc0.estimator.model, args.airframe or sc0.airframe
+        log.info("simulated PX4: %s estimate, %s airframe, node on --pose %s%s", est, af, cfg.node.pose,
+                 "" if (est, af) == ("truth", "clover4") else " (the clean simulator: --estimator truth --airframe clover4)")
         if args.speed == "max":
             from sitl.scenario import load_scenario
             sc = load_scenario(args.sitl_scenario)
@@ -249,11 +262,6 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
             warm_kernels(cfg, [controller], sitl=True, camera=cfg.node.pose == "aruco")
             result = run.lockstep(cfg, mission, log_path, controller, args.quiet, sc)
         else:
-            try:
-                speed = float(args.speed)
-                assert speed > 0
-            except (ValueError, AssertionError):
-                raise UserError(f"--speed takes a positive number or 'max', got {args.speed!r}")
             extra = [a for k, v in (("--estimator", args.estimator), ("--airframe", args.airframe)) if v
                      for a in (k, v)]
             # The simulator's kernels too, into the cache it loads them from: compiled in its own
@@ -539,10 +547,8 @@ def _sitl_estimator(args):
         if args.estimator not in MODELS:
             raise UserError(f"--estimator takes one of {', '.join(MODELS)}, got {args.estimator!r}")
         return args.estimator
-    if args.sitl_scenario:
-        from sitl.scenario import load_scenario
-        return load_scenario(args.sitl_scenario).estimator.model
-    return None
+    from sitl.scenario import load_scenario
+    return load_scenario(args.sitl_scenario).estimator.model  # none given: the dirty default, px4-sih
 
 
 def warm_kernels(cfg, controllers, sitl: bool = False, camera: bool = False) -> tuple[float, int, int]:

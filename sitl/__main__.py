@@ -26,10 +26,11 @@ def kernels_cached() -> bool | None:
 def build_parser(prog: str = "python -m sitl") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Simulated PX4 autopilot (v1.15 semantics) over MAVLink/UDP.")
     p.add_argument("--scenario", default=None, help="scenario YAML (disturbances, noise, failures)")
-    p.add_argument("--airframe", default=None, help="airframe name or YAML (default clover4)")
+    p.add_argument("--airframe", default=None, help="airframe name or YAML (default: the scenario's, else sih, as dirty as PX4's SIH; "
+                                                           "clover4 for the Clover's own)")
     p.add_argument("--estimator", default=None,
                    help="what LOCAL_POSITION_NED carries: the truth, or a PX4-like estimate (sitl/estimator.py; "
-                        "default: the scenario's, else truth)")
+                        "default: the scenario's, else px4-sih; truth for the clean simulator)")
     p.add_argument("--instance", type=int, default=0, help="PX4 SITL instance: binds 14580+i, sends to 14540+i")
     p.add_argument("--bind", default=None, help="HOST:PORT to bind (default 127.0.0.1:14580+i)")
     p.add_argument("--remote", default=None, help="HOST:PORT to send to (default 127.0.0.1:14540+i)")

@@ -30,10 +30,17 @@ class Scenario:
     estimator: EstimatorConfig = field(default_factory=lambda: MODELS["truth"])  # what LOCAL_POSITION_NED carries
 
 
-def parse_estimator(f: Fields, key: str = "estimator") -> EstimatorConfig:
+# A simulator nobody said anything about is as dirty as a real PX4 SIH (issue 12): the node's field
+# failure showed only there. Scenario() itself stays the truth on the clover4 airframe, for the
+# tests that need it; this is what `clover-stsmc fly --sitl`, `clover-stsmc sitl` and a scenario
+# file without `airframe:` / `estimator:` get.
+DRY_RUN = Scenario(airframe="sih", estimator=MODELS["px4-sih"])
+
+
+def parse_estimator(f: Fields, key: str = "estimator", default: str = "truth") -> EstimatorConfig:
     """`estimator: px4-sih`, or a mapping `{model: px4-sih, horizontal_std_m: 0.3, ...}` overriding
     the model's figures (sitl/estimator.py states them)."""
-    v = f.raw(key, "truth")
+    v = f.raw(key, default)
     if isinstance(v, str):
         if v not in MODELS:
             f.fail(key, f"must be one of {', '.join(NAMES)}; got {v!r}")
@@ -53,10 +60,10 @@ def parse_estimator(f: Fields, key: str = "estimator") -> EstimatorConfig:
 
 def load_scenario(path: str | Path | None) -> Scenario:
     if path is None:
-        return Scenario()
+        return DRY_RUN
     src = str(path)
     f = Fields(load_yaml(path, "scenario"), src, "")
-    d = Scenario()
+    d = DRY_RUN
     df = f.sub("disturbance")
     dd = DisturbanceConfig()
     dist = DisturbanceConfig(
@@ -105,7 +112,7 @@ def load_scenario(path: str | Path | None) -> Scenario:
     cf.done()
     from .faults import parse_faults
     faults = parse_faults(f.raw("faults", None), f)
-    estimator = parse_estimator(f)
+    estimator = parse_estimator(f, default=d.estimator.model)
     spawn = f.raw("spawn_ned_m", [0.0, 0.0])
     if not isinstance(spawn, list) or len(spawn) != 2 or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) < 1e4 for v in spawn):

@@ -45,7 +45,8 @@ def test_quintic_meets_its_ends_and_a_mid_segment_change_is_continuous():
 
 def test_navigate_wait_arrives_telemetry_matches_truth_and_land_disarms(tmp_path):
     log = tmp_path / "api.csv"
-    c = Clover(sitl=True, speed=float(SPEED), log_path=log)
+    # the truth estimator: the telemetry (PX4's estimate) is checked against the simulator's truth
+    c = Clover(sitl=True, speed=float(SPEED), log_path=log, sitl_estimator="truth")
     try:
         with pytest.raises(UserError, match="auto_arm"):
             c.navigate(x=1, z=1)
@@ -131,12 +132,14 @@ def test_examples_fly_the_sitl(tmp_path, example, expect):
     assert expect in proc.stdout
     cols = read_log(log)
     assert cols["state"][-1] == "DONE" and cols["armed"][-1] == "0"
-    if example == "flight.py":  # four corners of the 1 m square, each reached within 0.2 m
-        corners = [tuple(map(float, ln.split("x=")[1].replace("y=", "").replace("z=", "").split()))
-                   for ln in proc.stdout.splitlines() if ln.startswith("corner:")]
+    if example == "flight.py":  # four corners of the 1 m square from the take-off point, each within 0.2 m
+        def xyz(prefix):  # on the dirty default PX4's estimate starts some 0.1-0.3 m off the truth
+            return [tuple(map(float, ln.split("x=")[1].split("(")[0].replace("y=", "").replace("z=", "").split()))
+                    for ln in proc.stdout.splitlines() if ln.startswith(prefix)]
+        (x0, y0, _), corners = xyz("took off:")[0], xyz("corner:")
         assert len(corners) == 4
         for (x, y, _), (cx, cy) in zip(corners, ((1, 0), (1, 1), (0, 1), (0, 0))):
-            assert math.hypot(x - cx, y - cy) < 0.21
+            assert math.hypot(x - x0 - cx, y - y0 - cy) < 0.21
     else:  # landed on marker 91 of the shipped map, at (1, 0)
         line = [ln for ln in proc.stdout.splitlines() if ln.startswith("landed at")][0]
         x, y = (float(v.split("=")[1].rstrip(":")) for v in line.split()[2:4])

@@ -94,7 +94,12 @@ def test_scenario_selects_the_estimator_and_refuses_an_unknown_one(tmp_path):
     f.write_text("estimator: ekf3\n")
     with pytest.raises(ConfigError, match="estimator.*px4-sih"):
         load_scenario(f)
-    assert load_scenario(None).estimator.is_truth  # today's default
+    # the default is as dirty as PX4's SIH (a dry run with nothing said), the truth one word away
+    assert load_scenario(None).estimator == MODELS["px4-sih"] and load_scenario(None).airframe == "sih"
+    f.write_text("seed: 3\n")
+    assert load_scenario(f).estimator == MODELS["px4-sih"] and load_scenario(f).airframe == "sih"
+    f.write_text("estimator: truth\nairframe: clover4\n")
+    assert load_scenario(f).estimator.is_truth and load_scenario(f).airframe == "clover4"
 
 
 @pytest.mark.parametrize("model", ["truth", "px4-sih"])
