@@ -300,10 +300,24 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
 
 
 def _add_plot(sub):
+    p = sub.add_parser("design", help="identify the inner loop and the position noise from a flight log; "
+                                      "design the super-twisting lead and gains for them")
+    p.add_argument("--log", required=True, help="a flight log CSV (clover-stsmc fly's)")
+    p.add_argument("--config", default=None, help="the configuration the flight flew with (default: the defaults)")
+    p.add_argument("--u-std-max", type=bounded(float, 0.01, 10), default=0.5,
+                   help="bound on the predicted oscillation of u per horizontal axis, m/s^2 (default 0.5)")
+    p.set_defaults(func=_cmd_design)
+
     p = sub.add_parser("plot", help="draw the paper-style figures of a flight log")
     p.add_argument("log", type=Path)
     p.add_argument("--out", type=Path, default=None, help="folder for the figures (default: beside the log)")
     p.set_defaults(func=_cmd_plot)
+
+
+def _cmd_design(args) -> int:
+    from .design_log import main
+
+    return main(args.log, args.config, args.u_std_max)
 
 
 def _cmd_plot(args) -> int:

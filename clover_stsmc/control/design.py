@@ -667,7 +667,7 @@ class Design:
 
 def design_gains(lag: LagModel, noise: NoiseModel, *, u_std_bound_mps2: float = 0.5,
                  observer_rate_bound_mps3: float = 2.0, c1: float = 1.5, rate_hz: float = 100.0,
-                 sta_grid=None) -> Design:
+                 sta_grid=None, lead_s: float = 0.0, base: AxisGains | None = None) -> Design:
     """Gains for a loop with this lag and this noise: the observer from the disturbance-rate bound
     it must follow (its lambdas, Levant's formulas), eps from the noise, and the largest
     super-twisting rate bound C whose predicted oscillation of u (cycle and noise, per axis) stays
@@ -682,7 +682,10 @@ def design_gains(lag: LagModel, noise: NoiseModel, *, u_std_bound_mps2: float = 
     Lo = float(observer_rate_bound_mps3)
     # eps stays at the discretization floor: a sat() as wide as the noise makes the disturbance
     # estimate lag (0.29 vs 0.04 m/s^2 RMS on the paper's disturbance) and removes no chattering
-    base = AxisGains.from_bound(Lo, c1=c1, dt_s=1.0 / rate_hz)
+    if base is None:
+        base = AxisGains.from_bound(Lo, c1=c1, dt_s=1.0 / rate_hz, lead_s=lead_s)
+    else:
+        Lo = float(base.lambda3) / 1.1
     grid = np.geomspace(4.0, 0.01, 41) if sta_grid is None else np.asarray(sta_grid, float)
     last = None
     for C in grid:

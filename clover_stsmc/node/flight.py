@@ -591,6 +591,9 @@ class Node:
         tel = self.link.tel
         attitude = FC.Attitude(np.array([euler_to_quat(tel.roll_rad, tel.pitch_rad, tel.yaw_rad)]),
                                np.array([now - tel.attitude_t <= ATTITUDE_FRESH_S]))
+        # the attitude PX4 reports beside the setpoints: what `clover-stsmc design` fits the inner loop on
+        self.row["roll_rad"], self.row["pitch_rad"] = tel.roll_rad, tel.pitch_rad
+        self.row["attitude_age_s"] = now - tel.attitude_t
         gating = FC.Gating(np.array([frozen]), np.array([self.state in OWNING]),
                            np.array([-math.inf if self.t_armed is None else self.t_armed]))
         self.core, out = FC.control(self.core, self.ctrl, now, ref, np.array([self.home_yaw]), gating, attitude,

@@ -22,7 +22,7 @@ COLUMNS = (
     + [f"meas_{a}_m" for a in AXES] + ["pose_age_s"]
     + [f"est_{a}_m" for a in AXES] + [f"est_v{a}_mps" for a in AXES] + [f"dist_{a}_mps2" for a in AXES]
     + [f"s_{a}" for a in AXES] + [f"u_cmd_{a}_mps2" for a in AXES] + [f"u_{a}_mps2" for a in AXES]
-    + ["roll_sp_rad", "pitch_sp_rad", "yaw_sp_rad", "thrust_sp", "hover_thrust", "streaming", "loop_dt_s", "overrun",
+    + ["roll_sp_rad", "pitch_sp_rad", "yaw_sp_rad", "roll_rad", "pitch_rad", "attitude_age_s", "thrust_sp", "hover_thrust", "streaming", "loop_dt_s", "overrun",
        "resyncs", "osc_rms_rad", "osc_level", "event"]
 )
 

@@ -1,0 +1,145 @@
+"""`clover-stsmc design --log FLIGHT.csv`: the inner loop and the position noise identified from a
+flight's own log, and the super-twisting law designed for them (issue 12, point 3).
+
+From the FLY rows: the inner loop is fitted on the attitude PX4 reported (roll_rad, pitch_rad)
+against the node's own setpoints (roll_sp_rad, pitch_sp_rad), first order plus delay and second
+order (control/design.py fit_inner_loop); the position noise from the observer's innovations
+(the pose minus the estimate on the rows a pose arrived; position_noise_from_innovations). Then
+the lead is the first-order fit's time constant plus its delay, and C the largest whose predicted
+oscillation of u (describing functions with the noise in, design.predict_chatter) stays under the
+bound; the prediction for the gains that flew is printed beside the oscillation the log shows.
+
+The shell is here (read the log, print); the arithmetic is design.py's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .control import design as D
+from .errors import UserError
+from .oscillation import band_rms
+
+SKIP_S = 3.0  # the climb's first seconds, as the flight summary's oscillation figures
+FIT_DT_S = 0.01
+NEEDED = ("roll_sp_rad", "pitch_sp_rad", "roll_rad", "pitch_rad", "u_x_mps2", "u_y_mps2")
+
+
+@dataclass(frozen=True)
+class LogDesign:
+    first_order: D.LagFit
+    second_order: D.LagFit
+    noise: D.NoiseModel
+    lead_s: float
+    flown: D.AxisGains
+    flown_prediction: D.ChatterPrediction
+    design: D.Design
+    measured_band_mps2: float  # u's 0.5-3 Hz RMS per horizontal axis in the log
+    duration_s: float
+
+
+def _series(cols: dict, name: str, idx) -> np.ndarray:
+    out = np.full(len(idx), np.nan)
+    col = cols[name]
+    for i, k in enumerate(idx):
+        v = col[k]
+        if v not in ("", None):
+            out[i] = float(v)
+    return out
+
+
+def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: float = 0.5) -> LogDesign:
+    """read_log's columns of a flight -> the identification and the design (pure)."""
+    missing = [c for c in NEEDED if c not in cols]
+    if missing:
+        raise UserError(f"the log has no {', '.join(missing)} column(s): it was written before the node logged "
+                        "the attitude PX4 reports; fly again with this version")
+    fly = [k for k, s in enumerate(cols["state"]) if s == "FLY"]
+    if not fly:
+        raise UserError("the log has no FLY rows: nothing was flown to identify from")
+    t_all = _series(cols, "t_s", fly)
+    idx = [k for k, t in zip(fly, t_all) if t >= t_all[0] + SKIP_S]
+    t = _series(cols, "t_s", idx)
+    if t.size < 200 or t[-1] - t[0] < 5.0:
+        raise UserError(f"the flight is too short to identify from ({t[-1] - t[0] if t.size else 0:.1f} s of FLY "
+                        f"after the first {SKIP_S:g} s; 5 s at least, 20 s or more is better)")
+    grid = np.arange(t[0], t[-1], FIT_DT_S)
+
+    def uniform(name):
+        y = _series(cols, name, idx)
+        ok = np.isfinite(y)
+        return np.interp(grid, t[ok], y[ok])
+    sp = np.concatenate([uniform("roll_sp_rad"), uniform("pitch_sp_rad")])
+    att = np.concatenate([uniform("roll_rad"), uniform("pitch_rad")])
+    tt = np.arange(sp.size) * FIT_DT_S  # roll then pitch as one series: one model for both
+    delays = np.arange(0.0, 0.201, 0.01)  # the telemetry's age and the tick are in it: up to 0.2 s
+    first = D.fit_inner_loop(tt, sp, att, delays_s=delays)
+    second = D.fit_inner_loop(tt, sp, att, second_order=True, delays_s=delays)
+    # innovations: the pose minus the estimate on the ticks a pose arrived (meas_* is blank between)
+    innov, dts = [], []
+    for a in ("x", "y"):
+        m, e = _series(cols, f"meas_{a}_m", idx), _series(cols, f"est_{a}_m", idx)
+        ok = np.isfinite(m) & np.isfinite(e)
+        if ok.sum() >= 10:
+            innov.append((m - e)[ok])
+            dts.append(float(np.median(np.diff(t[ok]))))
+    if not innov:
+        raise UserError("the log has no poses in FLY to take the noise from")
+    per_axis = [D.position_noise_from_innovations(e, dt) for e, dt in zip(innov, dts)]
+    noise = D.NoiseModel(white_std_m=float(np.mean([n.white_std_m for n in per_axis])),
+                         slow_std_m=float(np.mean([n.slow_std_m for n in per_axis])),
+                         pose_rate_hz=1.0 / float(np.mean(dts)), slow_order=2)
+    lead = first.model.tau_s + first.model.delay_s
+    lag = second.model if second.r2 >= first.r2 else first.model
+    flown_pred = D.predict_chatter(flown, lag, noise)
+    base = replace(flown, lead_s=lead)
+    des = D.design_gains(lag, noise, u_std_bound_mps2=u_std_bound_mps2, c1=float(flown.c1), lead_s=lead,
+                         base=base)
+    u = np.stack([_series(cols, "u_x_mps2", idx), _series(cols, "u_y_mps2", idx)])
+    u = u[:, np.all(np.isfinite(u), axis=0)]
+    dt = float(np.median(np.diff(t)))
+    measured = float(np.mean(band_rms(u, dt)))
+    return LogDesign(first, second, noise, lead, flown, flown_pred, des, measured, float(t[-1] - t[0]))
+
+
+def flown_axis_gains(cfg) -> D.AxisGains:
+    """The x axis of the configuration's STSMC as design.AxisGains (what flew, if the log is this config's)."""
+    from .config import observer_gains, stsmc_gains
+    og, sg = observer_gains(cfg.control), stsmc_gains(cfg.control)
+    return D.AxisGains(float(sg.c1[0, 0]), float(sg.k1[0, 0]), float(sg.k2[0, 0]), float(og.lambda1[0, 0]),
+                       float(og.lambda2[0, 0]), float(og.lambda3[0, 0]), float(og.eps_m[0, 0]),
+                       float(sg.boundary_m_s[0, 0]), lead_s=float(sg.lead_s[0, 0]))
+
+
+def report(d: LogDesign) -> list[str]:
+    f1, f2, nz, des = d.first_order.model, d.second_order.model, d.noise, d.design
+    t63, _, over = f2.step_figures()
+    lines = [
+        f"inner loop (attitude PX4 reports against the node's setpoints, {d.duration_s:.0f} s of FLY):",
+        f"  first order + delay: tau {f1.tau_s:.3f} s, delay {f1.delay_s:.3f} s (R^2 {d.first_order.r2:.3f})",
+        f"  second order + delay: t63 {t63:.3f} s, overshoot {100 * over:.1f} %, delay {f2.delay_s:.3f} s "
+        f"(R^2 {d.second_order.r2:.3f})",
+        f"position noise (observer innovations): white {1000 * nz.white_std_m:.1f} mm at {nz.pose_rate_hz:.0f} Hz, "
+        f"slow part >= {100 * nz.slow_std_m:.1f} cm",
+        f"flown (x, y): k1 {d.flown.k1:.2f}, k2 {d.flown.k2:.2f}, lead {d.flown.lead_s:.2f} s: predicted u "
+        f"{d.flown_prediction.u_std_mps2:.2f} m/s^2 per axis, measured {d.measured_band_mps2:.2f} (0.5-3 Hz RMS)",
+        f"designed: lead {d.lead_s:.2f} s, C {des.sta_rate_bound_mps3:.2f} m/s^3 (k1 {float(des.gains.k1):.2f}, "
+        f"k2 {float(des.gains.k2):.2f}): predicted u {des.prediction.u_std_mps2:.2f} m/s^2 per axis"
+        + ("" if des.feasible else " (no C meets the bound: the noise alone exceeds it)"),
+        "in the configuration (x, y designed; z as flown):",
+        "  control:",
+        f"    inner_loop_lead_s: [{d.lead_s:.2f}, {d.lead_s:.2f}, 0.0]",
+        f"    sta_rate_bound_mps3: [{des.sta_rate_bound_mps3:.2f}, {des.sta_rate_bound_mps3:.2f}, 2.0]",
+    ]
+    return lines
+
+
+def main(log_path, config_path=None, u_std_bound_mps2: float = 0.5) -> int:
+    from .config import load_config
+    from .node.log import read_log
+    cfg = load_config(config_path)
+    d = design_from_columns(read_log(log_path), flown_axis_gains(cfg), u_std_bound_mps2=u_std_bound_mps2)
+    print("\n".join(report(d)))
+    return 0
