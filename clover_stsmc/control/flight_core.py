@@ -145,12 +145,16 @@ def _ring(core: Core) -> tuple:
 
 
 # ---------------------------------------------------------------------------------------- kernels
-@njit
-def mean_applied(ring, i, t0, t1, out):
-    """Vehicle i's mean applied acceleration over [t0, t1]: each ring entry holds until the next; the
-    oldest is taken as held before it. Span 0: the newest entry."""
-    times, acc, state = ring
-    head, count = state[0], state[1]
+# The per-vehicle helpers run without numba's reference counting (_nrt=False: they allocate
+# nothing) and take their arrays one by one, not in tuples: each array a compiled call binds costs
+# an atomic reference-count update on entry and one on exit, and at a dozen arrays per helper that
+# was ~250 of the ~390 ns per vehicle-pose of _measure (N = 1000). The kernels the shells call
+# keep their tuples and unpack them once, outside the vehicle loop.
+@njit(_nrt=False)
+def mean_applied(times, acc, head, count, i, t0, t1, out):
+    """Vehicle i's mean applied acceleration over [t0, t1] from the ring (times (H,), acc (H, N, 3),
+    newest slot head, count entries): each entry holds until the next; the oldest is taken as held
+    before it. Span 0: the newest entry."""
     h = times.shape[0]
     for j in range(3):
         out[j] = 0.0
@@ -177,27 +181,28 @@ def mean_applied(ring, i, t0, t1, out):
         out[j] = (out[j] + rest * acc[k, i, j]) / span
 
 
-@njit
-def estimate_row(i, t, anchor, ring, gains, max_corr_s, frozen, coast, coast_dist, out, u):
-    """Vehicle i's observer at t >= its anchor into out (3, 3) rows x1, x2, x3, not committed.
+@njit(_nrt=False)
+def estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, max_corr_s, frozen, coast, coast_dist,
+                 out, u):
+    """Vehicle i's observer at t >= its anchor (t_a, meas, prior) into out (3, 3) rows x1, x2, x3,
+    not committed.
 
     The anchor measurement's innovation is held for max_corr_s, then the observer coasts on
     prediction, with coast_dist (when `coast`) as the disturbance; `frozen` keeps the anchor's.
     u (3,) is scratch: an allocation per vehicle would cost as much as the observer step."""
-    t_a, meas, prior = anchor
     dt = max(0.0, t - t_a[i])
     for j in range(3):
         out[0, j], out[1, j], out[2, j] = prior[0, i, j], prior[1, i, j], prior[2, i, j]
     if dt == 0.0:
         return
     corr = min(dt, max_corr_s)
-    mean_applied(ring, i, t_a[i], t_a[i] + corr, u)
+    mean_applied(times, acc, head, count, i, t_a[i], t_a[i] + corr, u)
     for j in range(3):
         out[0, j], out[1, j], out[2, j] = hosmo_axis_step(
             prior[0, i, j], prior[1, i, j], prior[2, i, j], meas[i, j], u[j], corr,
             gains[0, i, j], gains[1, i, j], gains[2, i, j], gains[3, i, j], gains[4, i, j])
     if dt > corr:
-        mean_applied(ring, i, t_a[i], t, u)
+        mean_applied(times, acc, head, count, i, t_a[i], t, u)
         for j in range(3):
             if coast:
                 out[2, j] = coast_dist[i, j]
@@ -207,14 +212,12 @@ def estimate_row(i, t, anchor, ring, gains, max_corr_s, frozen, coast, coast_dis
             out[2, j] = prior[2, i, j]
 
 
-@njit
-def _commit_row(i, t, pos, anchor, ring, gains, stream, frozen, resync_m, scratch):
+@njit(_nrt=False)
+def _commit_row(i, t, pos, t_a, meas, prior, times, acc, head, count, gains, last_t, period, frozen, resync_m,
+                est, u):
     """Vehicle i's measurement pos captured at t: gate, then correct or restart. Returns True on a resync."""
-    t_a, meas, prior = anchor
-    last_t, period = stream
     max_corr = 2.0 * period[i]
-    est, u = scratch
-    estimate_row(i, t, anchor, ring, gains, max_corr, False, False, meas, est, u)
+    estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, max_corr, False, False, meas, est, u)
     innov = math.sqrt((pos[i, 0] - est[0, 0]) ** 2 + (pos[i, 1] - est[0, 1]) ** 2 + (pos[i, 2] - est[0, 2]) ** 2)
     resync = innov > resync_m and not frozen
     if resync:
@@ -226,7 +229,8 @@ def _commit_row(i, t, pos, anchor, ring, gains, stream, frozen, resync_m, scratc
     else:
         commit_corr = min(max_corr, COMMIT_CORRECTION_S)
         if frozen or min(t - t_a[i], max_corr) != min(t - t_a[i], commit_corr):  # else the gate's
-            estimate_row(i, t, anchor, ring, gains, commit_corr, frozen, False, meas, est, u)
+            estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, commit_corr, frozen, False, meas,
+                         est, u)
         for j in range(3):
             prior[0, i, j], prior[1, i, j], prior[2, i, j] = est[0, j], est[1, j], est[2, j]
     t_a[i] = t
@@ -239,14 +243,17 @@ def _commit_row(i, t, pos, anchor, ring, gains, stream, frozen, resync_m, scratc
 def _measure(t_s, pos, valid, frozen, resync_m, anchor, ring, gains, stream, smooth, resyncs):
     last_t, period = stream
     dist_lp, dist_set = smooth
-    prior = anchor[2]
-    scratch = (np.empty((3, 3)), np.empty(3))
+    t_a, meas, prior = anchor
+    times, acc, state = ring
+    head, count = state[0], state[1]  # the ring does not move while poses are committed
+    est, u = np.empty((3, 3)), np.empty(3)
     for i in range(t_s.shape[0]):
         t = t_s[i]
         if not valid[i] or t <= last_t[i]:
             continue
-        if t > anchor[0][i]:
-            if _commit_row(i, t, pos, anchor, ring, gains, stream, frozen[i], resync_m, scratch):
+        if t > t_a[i]:
+            if _commit_row(i, t, pos, t_a, meas, prior, times, acc, head, count, gains, last_t, period, frozen[i],
+                           resync_m, est, u):
                 resyncs[i] += 1
             k = HTE.smoothing_gain(min(MAX_MEAS_PERIOD_S, t - last_t[i]), HTE.DIST_SMOOTH_TAU_S)
             for j in range(3):
@@ -265,6 +272,8 @@ def _prepare(now, frozen, flying, pose_coast_s, anchor, ring, gains, stream, smo
     hover_thrust, hover_t = hover
     last_t, period = stream
     t_a, meas, prior = anchor
+    times, acc, state = ring
+    head, count = state[0], state[1]
     out, u = np.empty((3, 3)), np.empty(3)
     for i in range(frozen.shape[0]):
         age = now - last_t[i]
@@ -280,7 +289,8 @@ def _prepare(now, frozen, flying, pose_coast_s, anchor, ring, gains, stream, smo
             hover_t[i] = now
         max_corr = 2.0 * period[i]
         late = age > LATE_PERIODS * period[i] and dist_set[i]
-        estimate_row(i, now, anchor, ring, gains, max_corr, hold[i], late, dist_lp, out, u)
+        estimate_row(i, now, t_a, meas, prior, times, acc, head, count, gains, max_corr, hold[i], late, dist_lp,
+                     out, u)
         correcting = now - t_a[i] < max_corr and not coasting
         for j in range(3):
             est[0, i, j], est[1, i, j], est[2, i, j] = out[0, j], out[1, j], out[2, j]
