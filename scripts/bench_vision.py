@@ -2,8 +2,10 @@
 
     python scripts/bench_vision.py [--frames 60] [--repeat 5]
 
-Prints, per resolution: OpenCV's detector alone, detect + pose (what the node runs per frame),
-and the synthetic camera's render time (the simulator's cost, not the node's).
+Prints, per resolution: OpenCV's detector alone (the full one, three threshold windows: a frame
+from scratch), the detector tracking uses alone (one window sized from the last pose), detect +
+pose from scratch, detect + pose tracking (what the node runs per frame in flight), and the
+synthetic camera's render time (the simulator's cost, not the node's).
 """
 
 from __future__ import annotations
@@ -29,8 +31,8 @@ def main():
     cv2.setNumThreads(1)
     m = load_map("cmit")
     rng = np.random.default_rng(0)
-    print(f"{'size':>8} {'detector fps':>13} {'detect+pose fps':>16} {'tracking fps':>13} {'markers':>8} "
-          f"{'render ms':>10}")
+    print(f"{'size':>8} {'detector fps':>13} {'tracking det fps':>17} {'detect+pose fps':>16} {'tracking fps':>13} "
+          f"{'markers':>8} {'render ms':>10}")
     for w, h in ((320, 240), (640, 480)):
         cam = clover_camera(w, h)
         sc = SyntheticCamera(m, cam)
@@ -65,7 +67,14 @@ def main():
             for k, f in enumerate(path):
                 est.estimate(f, r * 100.0 + k * 0.025)
         track_fps = n / (time.perf_counter() - t0)
-        print(f"{w}x{h:<4} {det_fps:13.0f} {fps:16.0f} {track_fps:13.0f} {np.mean(markers):8.1f} {render_ms:10.1f}")
+        # The detector tracking uses (one threshold window sized from the last pose), alone.
+        tracker = est._tracking_detector()
+        t0 = time.perf_counter()
+        for k in range(n):
+            est.detect(path[k % args.frames], tracker)
+        track_det_fps = n / (time.perf_counter() - t0)
+        print(f"{w}x{h:<4} {det_fps:13.0f} {track_det_fps:17.0f} {fps:16.0f} {track_fps:13.0f} {np.mean(markers):8.1f} "
+              f"{render_ms:10.1f}")
 
 
 if __name__ == "__main__":

@@ -188,6 +188,14 @@ def make_detector(cam_width: int, dictionary: str, cfg: DetectorConfig = Detecto
     return cv2.aruco.ArucoDetector(get_dictionary(dictionary), p)
 
 
+# The solvers work on normalized coordinates (see the module's docstring): unit camera, no
+# distortion. Read-only: OpenCV only reads them.
+_K_NORMALIZED = np.eye(3)
+_NO_DISTORTION = np.zeros(0)
+_K_NORMALIZED.flags.writeable = False
+_NO_DISTORTION.flags.writeable = False
+
+
 def _rodrigues(rvec) -> np.ndarray:
     import cv2
 
@@ -291,13 +299,15 @@ class PoseEstimator:
 
     def solve(self, corners_px: np.ndarray, ids: np.ndarray, t_s: float, tilt_rad=None) -> VisionPose | None:
         lookup = self.map.index
-        idx = np.array([-1 if (k := lookup(i)) is None else k for i in ids], dtype=int)
-        self.stats.unknown_ids += int(np.sum(idx < 0))
+        id_list = ids.tolist()  # Python ints: a dict lookup and a set, not numpy calls per marker
+        idx_list = [-1 if (k := lookup(i)) is None else k for i in id_list]
+        idx = np.array(idx_list, dtype=int)
+        self.stats.unknown_ids += idx_list.count(-1)
         keep = idx >= 0
-        why = ["" if k else "not in the map" for k in keep]
+        why = ["" if k >= 0 else "not in the map" for k in idx_list]
         # A map marker exists once: an id seen twice in one frame is a reprint or a misread, and
         # nothing tells which copy is real, so neither is used.
-        if len(ids) > 1:
+        if len(set(id_list)) < len(id_list):
             u, counts = np.unique(ids, return_counts=True)
             twice = np.isin(ids, u[counts > 1])
             if twice.any():
@@ -416,7 +426,7 @@ class PoseEstimator:
 
         o = np.ascontiguousarray(obj.reshape(-1, 3))
         i = np.ascontiguousarray(img.reshape(-1, 1, 2))
-        K, D = np.eye(3), np.zeros(0)
+        K, D = _K_NORMALIZED, _NO_DISTORTION
         use_tilt = tilt_rad is not None and (
             self.cfg.known_tilt == "always"
             or (self.cfg.known_tilt == "auto" and len(obj) < self.cfg.known_tilt_below))
@@ -441,7 +451,7 @@ class PoseEstimator:
                     rvec, tvec = cv2.solvePnPRefineLM(o, i, K, D, rvec, tvec)
         except cv2.error:
             return None
-        if not ok or not np.all(np.isfinite(rvec)) or not np.all(np.isfinite(tvec)):
+        if not ok or not np.isfinite(rvec).all() or not np.isfinite(tvec).all():
             return None
         if use_tilt:
             rvec, tvec = self._known_tilt(o, i.reshape(-1, 2), rvec, tvec, tilt_rad)
