@@ -337,6 +337,9 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
     u_xy = np.empty((scored_ticks, n, 2))
     calm = np.zeros((n, 3))  # no flight has gusts: no draws for them
     gusty = bool(np.any(gust_b > 0))
+    # No white noise on any pose: no draws for it either, unless the gusts share the stream (their
+    # draws must stay where they were); 3,000 normals a tick are 5-7 % of a tick at N = 1000.
+    noisy = gusty or bool(np.any(fs.noise_m != 0))
     for k in range(ticks):
         _sense(k, dt, gust, gust_a, gust_b, rng.standard_normal((n, 3)) if gusty else calm, dist_amp,
                fs.dist_omega_rad_s, fs.dist_phase_rad, v.extra_acc)
@@ -353,8 +356,8 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
             est_err = est.errors()[0]
         else:
             est_err = no_error
-        _poses(k, dt, head, v.state, hist, delay, known, next_pose, period, fs.noise_m, rng.standard_normal((n, 3)),
-               est_err, meas_t, meas, due)
+        _poses(k, dt, head, v.state, hist, delay, known, next_pose, period, fs.noise_m,
+               rng.standard_normal((n, 3)) if noisy else calm, est_err, meas_t, meas, due)
         fleet.measure(meas_t, meas, due)
         ref_pos[:] = samples.pos_m[k]
         ref_vel[:] = samples.vel_mps[k]
