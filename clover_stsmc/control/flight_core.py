@@ -182,6 +182,37 @@ def mean_applied(times, acc, head, count, i, t0, t1, out):
 
 
 @njit(_nrt=False)
+def mean_applied2(times, acc, head, count, i, t0, t1, t2, out1, out2):
+    """mean_applied over [t0, t1] into out1 and over [t0, t2] into out2 (t2 > t1) in one walk of
+    the ring: the same sums in the same order as two calls, so the same bits."""
+    h = times.shape[0]
+    for j in range(3):
+        out1[j] = 0.0
+        out2[j] = 0.0
+    if count == 0:
+        return
+    span1, span2 = t1 - t0, t2 - t0
+    covered1, covered2, nxt, k = 0.0, 0.0, math.inf, head
+    for m in range(count):
+        k = (head - m) % h
+        s0 = max(times[k], t0)
+        w1 = max(0.0, min(nxt, t1) - s0)
+        w2 = max(0.0, min(nxt, t2) - s0)
+        for j in range(3):
+            out1[j] += w1 * acc[k, i, j]
+            out2[j] += w2 * acc[k, i, j]
+        covered1 += w1
+        covered2 += w2
+        nxt = s0
+        if times[k] <= t0:
+            break
+    rest1, rest2 = max(0.0, span1 - covered1), max(0.0, span2 - covered2)
+    for j in range(3):
+        out1[j] = acc[head, i, j] if span1 <= 0.0 else (out1[j] + rest1 * acc[k, i, j]) / span1
+        out2[j] = acc[head, i, j] if span2 <= 0.0 else (out2[j] + rest2 * acc[k, i, j]) / span2
+
+
+@njit(_nrt=False)
 def estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, max_corr_s, frozen, coast, coast_dist,
                  out, u):
     """Vehicle i's observer at t >= its anchor (t_a, meas, prior) into out (3, 3) rows x1, x2, x3,
@@ -189,24 +220,27 @@ def estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, max_cor
 
     The anchor measurement's innovation is held for max_corr_s, then the observer coasts on
     prediction, with coast_dist (when `coast`) as the disturbance; `frozen` keeps the anchor's.
-    u (3,) is scratch: an allocation per vehicle would cost as much as the observer step."""
+    u (2, 3) is scratch: an allocation per vehicle would cost as much as the observer step."""
     dt = max(0.0, t - t_a[i])
     for j in range(3):
         out[0, j], out[1, j], out[2, j] = prior[0, i, j], prior[1, i, j], prior[2, i, j]
     if dt == 0.0:
         return
     corr = min(dt, max_corr_s)
-    mean_applied(times, acc, head, count, i, t_a[i], t_a[i] + corr, u)
+    u_corr, u_all = u[0], u[1]
+    if dt > corr:  # both means in one walk of the ring
+        mean_applied2(times, acc, head, count, i, t_a[i], t_a[i] + corr, t, u_corr, u_all)
+    else:
+        mean_applied(times, acc, head, count, i, t_a[i], t_a[i] + corr, u_corr)
     for j in range(3):
         out[0, j], out[1, j], out[2, j] = hosmo_axis_step(
-            prior[0, i, j], prior[1, i, j], prior[2, i, j], meas[i, j], u[j], corr,
+            prior[0, i, j], prior[1, i, j], prior[2, i, j], meas[i, j], u_corr[j], corr,
             gains[0, i, j], gains[1, i, j], gains[2, i, j], gains[3, i, j], gains[4, i, j])
     if dt > corr:
-        mean_applied(times, acc, head, count, i, t_a[i], t, u)
         for j in range(3):
             if coast:
                 out[2, j] = coast_dist[i, j]
-            out[0, j], out[1, j] = hosmo_axis_predict(out[0, j], out[1, j], out[2, j], u[j], dt - corr)
+            out[0, j], out[1, j] = hosmo_axis_predict(out[0, j], out[1, j], out[2, j], u_all[j], dt - corr)
     if frozen:
         for j in range(3):
             out[2, j] = prior[2, i, j]
@@ -246,7 +280,7 @@ def _measure(t_s, pos, valid, frozen, resync_m, anchor, ring, gains, stream, smo
     t_a, meas, prior = anchor
     times, acc, state = ring
     head, count = state[0], state[1]  # the ring does not move while poses are committed
-    est, u = np.empty((3, 3)), np.empty(3)
+    est, u = np.empty((3, 3)), np.empty((2, 3))
     for i in range(t_s.shape[0]):
         t = t_s[i]
         if not valid[i] or t <= last_t[i]:
@@ -274,7 +308,7 @@ def _prepare(now, frozen, flying, pose_coast_s, anchor, ring, gains, stream, smo
     t_a, meas, prior = anchor
     times, acc, state = ring
     head, count = state[0], state[1]
-    out, u = np.empty((3, 3)), np.empty(3)
+    out, u = np.empty((3, 3)), np.empty((2, 3))
     for i in range(frozen.shape[0]):
         age = now - last_t[i]
         coasting = age > pose_coast_s
