@@ -8,6 +8,7 @@ Pure computation (control/design.py) plus printing; about a minute on one core.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import math
 import sys
 
@@ -32,12 +33,13 @@ def sta(C, c1=1.5):
     return AxisGains.from_bound(2.0, c1=c1, k1=1.5 * math.sqrt(C), k2=1.1 * C)
 
 
-def fly(Cs, lag, noise, dist=(0.0, 0.0), seed=3, c1=1.5):
+def fly(Cs, lag, noise, dist=(0.0, 0.0), seed=3, c1=1.5, leads=0.0):
     """x and y of the helix for each C: u band RMS per axis (mean), tilt p95, peak, est and true RMS."""
     Cs = np.asarray(Cs, float)
     n = 2 * Cs.size
     CC = np.repeat(Cs, 2)
-    g = AxisGains.from_bound(2.0, c1=c1, k1=1.5 * np.sqrt(CC), k2=1.1 * CC)
+    g = AxisGains.from_bound(2.0, c1=c1, k1=1.5 * np.sqrt(CC), k2=1.1 * CC,
+                             lead_s=np.repeat(np.broadcast_to(np.asarray(leads, float), Cs.shape), 2))
     run = simulate_axis(g, lag, noise, n=n, seed=seed, phase_rad=np.tile([0.0, -math.pi / 2], Cs.size),
                         dist_amp_mps2=np.tile(dist, Cs.size))
     sl = run.settled(5.0)
@@ -108,9 +110,10 @@ def table_tracking(Cs=(2.0, 0.5, 0.27, 0.2)):
 
 def table_spread():
     print("\n### Over the real world's spread (issue 12 point 5): predicted u oscillation (m/s²), "
-          "default vs C = 0.27\n")
-    print("| inner loop | noise x1 default | x1 C=0.27 | x2 default | x2 C=0.27 |")
+          "the paper's law (C = L = 2) against the shipped one (C = 0.5, lead 0.15 s)\n")
+    print("| inner loop | noise x1 paper's | x1 shipped | x2 paper's | x2 shipped |")
     print("|---|---|---|---|---|")
+    laws = (sta(2.0), replace(sta(0.5), lead_s=0.15))
     for t63 in (0.12, 0.20, 0.30):
         for over in (0.0, 0.15):
             for d in (0.0, 0.06):
@@ -118,9 +121,33 @@ def table_spread():
                 cells = []
                 for k in (1.0, 2.0):
                     nz = NoiseModel(0.007 * k, 0.15 * k, 5.0, slow_order=2, pose_delay_s=0.02)
-                    cells += [predict_chatter(sta(C), lag, nz).u_std_mps2 for C in (2.0, 0.27)]
+                    cells += [predict_chatter(g, lag, nz).u_std_mps2 for g in laws]
                 print(f"| t63 {t63 + d:.2f} s, overshoot {over:.0%}, delay {d * 1000:.0f} ms | "
                       + " | ".join(f"{c:.2f}" for c in cells) + " |")
+
+
+def table_lead(leads=(0.0, 0.1, 0.15, 0.2)):
+    print("\n### The lead: the STA on s + tau s' (control/stsmc.py), DF against simulation, clean and with "
+          "the smooth EKF2 noise\n")
+    print("| inner loop | C | lead (s) | DF f (Hz) | DF u std | sim u band RMS / peak (Hz) | "
+          "noisy: predicted u | simulated u band RMS |")
+    print("|---|---|---|---|---|---|---|---|")
+    smooth = NOISES["EKF2, GM smooth + 20 ms"]
+    for name, lag in (("2nd order, t63 0.195 s, 9 % (PX4 SIH)", PX4_LAG),
+                      ("2nd order + 30 ms delay", LagModel.second_order_from_step(0.225, 0.09, 0.03)),
+                      ("1st order, tau 0.20 s", LagModel(0.2))):
+        for C in (2.0, 0.5):
+            for lead in leads:
+                g = replace(sta(C), lead_s=lead)
+                cyc = predict_cycle(g.k1, g.k2, g.c1, lag, lead_s=lead)
+                run = simulate_axis(g, lag, NOISES["clean"], seed=3)
+                sl = run.settled(5.0)
+                u = run.u_cmd_mps2[:, sl]
+                pk = spectral_peak(u, 0.01)
+                noisy = simulate_axis(g, lag, smooth, seed=3).u_cmd_mps2[:, sl]
+                df = (f"{cyc.freq_hz:.2f} | {cyc.u_amp_mps2 / math.sqrt(2):.2f}" if cyc.exists else "none | 0")
+                print(f"| {name} | {C:g} | {lead:g} | {df} | {band_rms(u)[0]:.2f} / {pk.freq_hz[0]:.2f} | "
+                      f"{predict_chatter(g, lag, smooth).u_std_mps2:.2f} | {band_rms(noisy)[0]:.2f} |")
 
 
 def table_design():
@@ -159,10 +186,10 @@ def figures(folder: str):
     fig.tight_layout()
     fig.savefig(f"{folder}/harmonic-balance.png", dpi=110)
 
-    r = fly([2.0, 0.27], PX4_LAG, NOISES["EKF2, GM smooth + 20 ms"], dist=(0.6, 0.4))
+    r = fly([2.0, 0.5], PX4_LAG, NOISES["EKF2, GM smooth + 20 ms"], dist=(0.6, 0.4), leads=[0.0, 0.15])
     t = np.arange(r["u"].shape[-1]) * 0.01 + 5.0
     fig, axs = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    for i, (lab, C) in enumerate((("today: C = L = 2", 2.0), ("designed: C = 0.27", 0.27))):
+    for i, (lab, C) in enumerate((("the paper's law: C = L = 2", 2.0), ("shipped: C = 0.5, lead 0.15 s", 0.5))):
         axs[i].plot(t, r["u"][i, 0], lw=0.7, label="u_x")
         axs[i].plot(t, r["u"][i, 1], lw=0.7, label="u_y")
         axs[i].set_ylabel("u (m/s²)")
@@ -198,6 +225,7 @@ def main(argv=None) -> int:
     table_noise(Cs=(2.0, 0.5, 0.27, 0.1))
     table_tracking()
     table_design()
+    table_lead()
     table_spread()
     if a.figures:
         figures(a.figures)

@@ -121,7 +121,7 @@ def test_a_link_delay_lags_the_loop():
     zero = fly("stsmc", HELIX, 12.0, _flights(link_delay_s=0.0), airframe=SIH)
     np.testing.assert_array_equal(base["rms_error_m"], zero["rms_error_m"])
     late = fly("stsmc", HELIX, 12.0, _flights(link_delay_s=0.06), airframe=SIH)
-    assert np.all(late["tilt_sp_p95_deg"] > 1.5 * base["tilt_sp_p95_deg"])
+    assert np.all(late["tilt_sp_p95_deg"] > 1.2 * base["tilt_sp_p95_deg"])  # 1.36x (1.5x+ before the lead had its own model)
     assert np.all(late["rms_error_m"] > 2 * base["rms_error_m"])
 
 

@@ -24,7 +24,7 @@ seed: 3
 draw:
   noise_m: {uniform: [0.005, 0.01]}
   latency_s: {choice: [0.03]}
-gains: {L: [1, 32]}
+gains: {C: [0.25, 32], lead_s: [0]}   # the paper's law (no lead): a calm C and one that cycles
 """
 
 
@@ -34,7 +34,7 @@ def flown(tmp_path_factory):
     (d / "c.yaml").write_text(CAMPAIGN)
     c = load_campaign(d / "c.yaml")
     res = read_results(run_campaign(c, d / "out", workers=1))
-    return d, c, res, {(r["controller"], r["gains"].get("L")): r for r in summary(res)}
+    return d, c, res, {(r["controller"], r["gains"].get("C")): r for r in summary(res)}
 
 
 def test_every_flight_has_its_oscillation_figures(flown):
@@ -42,10 +42,10 @@ def test_every_flight_has_its_oscillation_figures(flown):
     for k in ("tilt_sp_p95_deg", "peak_hz", "peak_ratio"):
         assert k in COLUMNS and np.all(np.isfinite(res[k])), k
     assert np.all((res["peak_hz"] >= 0.5) & (res["peak_hz"] <= 3.0))
-    calm, hot = rows[("stsmc", 1.0)], rows[("stsmc", 32.0)]
+    calm, hot = rows[("stsmc", 0.25)], rows[("stsmc", 32.0)]
     print({k: (calm[k], hot[k]) for k in ("tilt_p95_deg", "median_tv", "peak_ratio", "peak_hz", "p95_cm")},
           rows[("pid", None)]["tilt_p95_deg"])
-    # gains 32x the bound: a limit cycle at the tilt limit, with a line in the band
+    # super-twisting gains for 128x the rate: a limit cycle at the tilt limit, with a line in the band
     assert hot["tilt_p95_deg"] > 3 * calm["tilt_p95_deg"] and hot["median_tv"] > 5 * calm["median_tv"]
     assert hot["peak_ratio"] > 10
     text = summary_table(list(rows.values()))
@@ -72,7 +72,7 @@ def test_the_batch_figures_are_oscillation_summary_of_each_flight():
 def test_tune_bounds_tilt_and_peak_besides_tv(flown):
     _, _, res, rows = flown
     r = list(rows.values())
-    calm, hot = rows[("stsmc", 1.0)], rows[("stsmc", 32.0)]
+    calm, hot = rows[("stsmc", 0.25)], rows[("stsmc", 32.0)]
     # without bounds, p95 alone; each bound can exclude the cycling point, or every point
     best = tune(r, math.inf)
     assert best is min((calm, hot), key=lambda x: x["p95_cm"])
@@ -102,7 +102,7 @@ def test_tune_bounds_from_the_file_and_the_command_line(flown, tmp_path, capsys)
     assert main(["campaign", str(tmp_path / "c.yaml"), "--out", str(out), "--quiet", "--tune",
                  "--tilt-p95-max", "90"]) == 0
     said = capsys.readouterr().out
-    assert "disturbance_rate_bound_mps3: 1\n" in (out / "tuned.yaml").read_text() and "tilt p95" in said
+    assert "sta_rate_bound_mps3: [0.25, 0.25, 2]\n" in (out / "tuned.yaml").read_text() and "tilt p95" in said
     (tmp_path / "bad.yaml").write_text(CAMPAIGN + "peak_ratio_max: 0.5\n")
     with pytest.raises(ConfigError):
         load_campaign(tmp_path / "bad.yaml")

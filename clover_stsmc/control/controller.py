@@ -39,6 +39,7 @@ class ControlOutput:
 class StsmcState:
     observer: ObserverState
     w_mps2: np.ndarray  # super-twisting integral state
+    a_model_mps2: np.ndarray  # the lead's inner-loop model: the applied acceleration through its lag
 
 
 @dataclass(frozen=True)
@@ -75,8 +76,7 @@ def _flags(x, n: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=bool), (n,)))
 
 
-def _step(kernel, ctrl, law_state, pos_meas_m, ref: Reference, yaw_rad, dt_s, frozen, observe, innovation_m,
-          accel_mps2=None):
+def _step(kernel, ctrl, law_state, pos_meas_m, ref: Reference, yaw_rad, dt_s, frozen, observe, innovation_m):
     """Run a controller kernel; returns (new observer, new law state arrays, output)."""
     n = ctrl.n
     results = np.empty((6 + len(law_state), n, 3))  # every (n, 3) result from one allocation
@@ -84,8 +84,7 @@ def _step(kernel, ctrl, law_state, pos_meas_m, ref: Reference, yaw_rad, dt_s, fr
     y = _c(pos_meas_m, (n, 3))
     inputs = (y, _c(ref.pos_m, (n, 3)), _c(ref.vel_mps, (n, 3)), _c(ref.acc_mps2, (n, 3)), _c(yaw_rad, (n,)),
               y if innovation_m is None else _c(innovation_m, (n, 3)),
-              ctrl._not_frozen if frozen is None else _flags(frozen, n),
-              y if accel_mps2 is None else _c(accel_mps2, (n, 3)), accel_mps2 is not None)
+              ctrl._not_frozen if frozen is None else _flags(frozen, n))
     obs = law_state[0]
     kernel(float(dt_s), bool(observe), innovation_m is not None, inputs, ctrl._obs_gains, ctrl._gains,
            ctrl._limits, (obs.pos_m, obs.vel_mps, obs.dist_mps2), law_state[1:], results, sp.q, sp.thrust,
@@ -119,18 +118,16 @@ class StsmcController(_Controller):
     name = "stsmc"
 
     def _initial(self, obs: ObserverState) -> StsmcState:
-        return StsmcState(obs, np.zeros((self.n, 3)))
+        return StsmcState(obs, np.zeros((self.n, 3)), np.zeros((self.n, 3)))
 
     def step(self, state: StsmcState, pos_meas_m, ref: Reference, yaw_rad, dt_s: float, frozen=None,
-             observe: bool = True, innovation_m=None, accel_mps2=None):
+             observe: bool = True, innovation_m=None):
         """One control step. observe=False leaves the observer as it came, for a caller that runs
         its own (the flight core's anchored observer), which then passes the innovation its
-        observer applies; observe=True uses pos_meas_m - x1. accel_mps2 (N, 3): the acceleration
-        the vehicle has now (from its measured attitude), which the lead (gains.lead_s) needs;
-        without it the law has none."""
-        obs, (w,), out = _step(_stsmc_step, self, (state.observer, state.w_mps2), pos_meas_m, ref, yaw_rad,
-                               dt_s, frozen, observe, innovation_m, accel_mps2)
-        return StsmcState(obs, w), out
+        observer applies; observe=True uses pos_meas_m - x1."""
+        obs, (w, a_model), out = _step(_stsmc_step, self, (state.observer, state.w_mps2, state.a_model_mps2),
+                                       pos_meas_m, ref, yaw_rad, dt_s, frozen, observe, innovation_m)
+        return StsmcState(obs, w, a_model), out
 
 
 class PidController(_Controller):
@@ -143,7 +140,7 @@ class PidController(_Controller):
         return PidState(obs, z, z.copy(), obs.vel_mps.copy())
 
     def step(self, state: PidState, pos_meas_m, ref: Reference, yaw_rad, dt_s: float, frozen=None,
-             observe: bool = True, innovation_m=None, accel_mps2=None):
+             observe: bool = True, innovation_m=None):
         obs, (vint, vdot, vprev), out = _step(
             _pid_step, self, (state.observer, state.vel_int_mps2, state.vel_dot_mps2, state.vel_prev_mps),
             pos_meas_m, ref, yaw_rad, dt_s, frozen, observe, innovation_m)

@@ -333,6 +333,7 @@ def simulate_axis(gains: AxisGains, lag: LagModel = LagModel(), noise: NoiseMode
         return r * np.cos(a), -r * wr * np.sin(a), -r * wr * wr * np.cos(a)
 
     lead = g["lead_s"]
+    a_model = np.zeros(n)  # the law's inner-loop model (control/stsmc.py lead_model_step)
 
     pose_every = max(1, int(round(rate_hz / noise.pose_rate_hz)))
     pose_noise = _PoseNoise(noise, n, pose_every * dt, rng)
@@ -367,7 +368,7 @@ def simulate_axis(gains: AxisGains, lag: LagModel = LagModel(), noise: NoiseMode
         xr, vr, ar = ref(t)
         jr = r * wr ** 3 * np.sin(wr * t + phase)
         s = g["c1"] * (x1 - xr) + (x2 - vr)
-        acc_err = a + x3 - ar
+        acc_err = a_model + x3 - ar
         s = s + lead * (g["c1"] * (x2 - vr) + acc_err)
         if controller == "pid":
             u = pid.command(x1, x2, xr, vr, ar)
@@ -376,6 +377,7 @@ def simulate_axis(gains: AxisGains, lag: LagModel = LagModel(), noise: NoiseMode
                  - g["k1"] * np.sqrt(np.abs(s)) * np.sign(s) + w)
         u = np.clip(u, -u_max_mps2, u_max_mps2)
         w = _twisting_integral(g, s, w, dt)
+        a_model = np.where(lead > 0, u + (a_model - u) * np.exp(-dt / np.where(lead > 0, lead, 1.0)), u)
         d = damp * math.sin(dist_rate_rps * t)
         a_now = a  # what the measured attitude says now: the observer's input from now on
         for _ in range(substeps):
@@ -408,16 +410,28 @@ def _sample_delay_s(rate_hz: float, pose_rate_hz: float) -> float:
     return 0.5 / rate_hz + 0.5 / pose_rate_hz
 
 
-def loop_w(w_rps, lag: LagModel, c1: float, extra_delay_s: float = 0.0, lead_s: float = 0.0):
-    """W(jw) from the STA's output to its sliding variable (module docstring), the observer exact.
+def _lead_loop(jw, G, c1: float, lead_s: float):
+    """The loop's pieces with the lead (control/stsmc.py): M = 1/(1 + tau jw) the law's inner-loop
+    model, D = jw (1 + tau c1 M) + G c1, S = c1 + jw (1 + tau c1): x = G v / (jw D (1 + ...)) etc."""
+    M = 1.0 / (1.0 + lead_s * jw)
+    D = jw * (1.0 + lead_s * c1 * M) + G * c1
+    return M, D, c1 + jw * (1.0 + lead_s * c1)
 
-    With a lead tau the STA acts on sigma = s + tau s' and u's equivalent part has -tau c1 (a - ar)
-    (control/stsmc.py): W = (1 + tau jw) (c1 + jw) G / (jw (jw (1 + G tau c1) + G c1)), which is
-    1/(jw), the ideal STA, when G is the first-order lag 1/(1 + tau jw) itself."""
+
+def loop_w(w_rps, lag: LagModel, c1: float, extra_delay_s: float = 0.0, lead_s: float = 0.0):
+    """W(jw) from the STA's output v to its sliding variable (module docstring), the observer exact.
+
+    With a lead tau the STA acts on sigma = s + tau (c1 v_err + a_m + x3 - ar) and u's equivalent
+    part has -tau c1 (a_m + x3 - ar), a_m = M u the law's model of the inner loop (control/stsmc.py).
+    Then x = G v / (jw D (1 + tau c1 M)) ... and W = [S G (1 + tau c1 M) + tau M jw D - tau M c1 jw G]
+    / (jw D (1 + tau c1 M)), which is 1/(jw), the ideal STA, when G = M; tau = 0 gives the
+    lead-free G (c1 + jw) / (jw (jw + c1 G))."""
     w = np.asarray(w_rps, dtype=float)
     jw = 1j * w
     G = lag.response(w) * np.exp(-jw * extra_delay_s)
-    return (1.0 + lead_s * jw) * (jw + c1) * G / (jw * (jw * (1.0 + G * lead_s * c1) + c1 * G))
+    M, D, S = _lead_loop(jw, G, c1, lead_s)
+    k = 1.0 + lead_s * c1 * M
+    return (S * G * k + lead_s * M * jw * D - lead_s * M * c1 * jw * G) / (jw * D * k)
 
 
 @dataclass(frozen=True)
@@ -465,9 +479,10 @@ def predict_cycle(k1: float, k2: float, c1: float, lag: LagModel, *, rate_hz: fl
     w = math.sqrt(lo * hi)
     A = float(resid(np.array([w]))[1][0])
     jw = 1j * w
-    # x'' = G u and sigma = (1 + lead jw)(c1 + jw) x (the observer exact)
+    # x'' = G u (the observer exact): x / sigma = x / (W v) with x / v = G / (jw D (1 + tau c1 M))
     G = lag.response(w) * np.exp(-jw * d_extra)
-    x_over_s = 1.0 / ((1.0 + lead_s * jw) * (jw + c1))
+    M, D, _ = _lead_loop(jw, G, c1, lead_s)
+    x_over_s = G / (jw * D * (1.0 + lead_s * c1 * M) * loop_w(w, lag, c1, d_extra, lead_s))
     u_over_s = jw ** 2 * x_over_s / G
     u_amp = abs(u_over_s) * A
     return CyclePrediction(w / (2 * math.pi), A, float(u_amp), float(abs(x_over_s) * A),
@@ -598,12 +613,12 @@ def predict_chatter(gains: AxisGains, lag: LagModel, noise: NoiseModel, *, rate_
         n0A, n0S = _didf(0.0, A, sig_s)
         K = k1 * float(n1S) + k2 * float(n0S) / jw if sig_s > 0 else (
             sta_incremental_gain(max(A, 1e-9), w, k1, k2))
-        # x [(jw)^2 (1 + G tau c1) + G c1 jw + G K (1 + tau jw)(c1 + jw)] = G (R - K Q) n;
-        # sigma = (1 + tau jw)(c1 + jw) x + Q n;  u = (jw)^2 x / G
-        P = (1.0 + tau * jw) * (c1 + jw)
-        D = jw ** 2 * (1.0 + G * tau * c1) + G * c1 * jw + G * K * P
+        # with the law's model a_m = M u: x [(jw)^2 (1 + tau c1 M + K tau M) + G c1 jw + G K S] =
+        # G (R - K Q) n;  sigma = S x + tau M (jw)^2 x / G + Q n;  u = (jw)^2 x / G
+        M, _, S_ = _lead_loop(jw, G, c1, tau)
+        D = jw ** 2 * (1.0 + tau * c1 * M + K * tau * M) + G * c1 * jw + G * K * S_
         X = G * (R - K * Q) / D
-        Sn = P * X + Q
+        Sn = S_ * X + tau * M * jw ** 2 * X / G + Q
         U = jw ** 2 * X / G
         sig_s_new = math.sqrt(float((np.abs(Sn) ** 2 * S * dw).sum()))
         u_noise = math.sqrt(float((np.abs(U) ** 2 * S * dw).sum()))
@@ -612,7 +627,8 @@ def predict_chatter(gains: AxisGains, lag: LagModel, noise: NoiseModel, *, rate_
     if A > 1e-9:
         jwc = 1j * wc
         Gc = lag.response(wc) * np.exp(-jwc * d_extra)
-        x_amp = A / abs((1.0 + tau * jwc) * (jwc + c1))
+        Mc, Dc, _ = _lead_loop(jwc, Gc, c1, tau)
+        x_amp = A * abs(Gc / (jwc * Dc * (1.0 + tau * c1 * Mc) * loop_w(wc, lag, c1, d_extra, tau)))
         u_amp = float(abs(jwc ** 2 / Gc) * x_amp)
         cyc = CyclePrediction(wc / (2 * math.pi), A, u_amp, float(x_amp), math.degrees(math.atan(u_amp / G_MPS2)))
     else:

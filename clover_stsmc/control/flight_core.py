@@ -397,10 +397,8 @@ def control(core: Core, ctrl, now_s: float, ref: Reference, yaw_rad, gating: Gat
              (core.dist_lp_mps2, core.dist_lp_set), (core.hover_thrust, core.hover_t_s), est, innov, hold)
     ctrl.limits.hover_thrust[:] = core.hover_thrust
     obs = ObserverState(est[0], est[1], est[2])
-    # The acceleration the vehicle has now: the newest in the ring, last tick's measured attitude.
-    accel = core.applied_mps2[core.ring[0]] if core.ring[1] else np.zeros((n, 3))
     law, out = ctrl.step(replace(core.law, observer=obs), obs.pos_m, ref, yaw_rad, dt_s, hold, observe=False,
-                         innovation_m=innov, accel_mps2=accel)
+                         innovation_m=innov)
     core.law = law
     sp = out.setpoint
     thrust, u_app, finite = np.empty(n), np.empty((n, 3)), np.empty(n, dtype=np.bool_)

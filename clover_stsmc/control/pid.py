@@ -139,7 +139,7 @@ def _pid_step(dt, observe, have_innov, inputs, obs_gains, gains, limits, obs, pi
     """N vehicles: position P -> velocity PID -> PX4's thrust and attitude -> integral -> observer.
     results rows: u_cmd, velocity error, u_applied, rpy, the new observer state (x1, x2, x3), the new
     PID state (integral, filtered velocity derivative, previous velocity)."""
-    y, pos_r, vel_r, acc_r, yaw, _innov, frozen, _acc, _have_acc = inputs
+    y, pos_r, vel_r, acc_r, yaw, _innov, frozen = inputs
     kp, kv, ki, kd, vlim = gains[0], gains[1], gains[2], gains[3], gains[4]
     tilt_max, thr_min, thr_max, margin, hover = limits[0], limits[1], limits[2], limits[3], limits[4]
     vel_int, vel_dot, vel_prev = pid_state

@@ -40,11 +40,13 @@ def stsmc_law(y, xr, vr, ar, e, x2, x3, w, c1, k1, lambda2, inj, a, lead, beta):
     estimated position), whose injection lambda2 |e|^(1/3) sign(e) the law cancels when inj is 1.
 
     lead > 0: the super-twisting terms act on sigma = s + lead s', s predicted one inner-loop time
-    constant ahead, with s' = c1 (x2 - vr) + (a + x3 - ar) from the acceleration a the vehicle
-    has now (its measured attitude). Behind an inner loop a' = (u - a) / lead the command u reaches
-    s' only through a, so s has relative degree two and the STA limit-cycles (Boiko & Fridman
-    2005); sigma has relative degree one again (sigma' = v + lead xi'), and u's equivalent part
-    gains -lead c1 (a + x3 - ar), the acceleration error.
+    constant ahead, with s' = c1 (x2 - vr) + (a + x3 - ar) and a the inner loop's model output:
+    the applied command through a first-order lag of time constant `lead` (the law's own state,
+    so neither the attitude telemetry's age nor the real loop's overshoot feeds back through it;
+    the measured attitude fed back here cycled at 2 Hz on the SIH loop). Behind an inner loop
+    a' = (u - a) / lead the command u reaches s' only through a, so s has relative degree two and
+    the STA limit-cycles (Boiko & Fridman 2005); sigma has relative degree one again (sigma' = v +
+    lead xi' + the model's error), and u's equivalent part gains -lead c1 (a + x3 - ar).
 
     beta > 0: the linear terms of the generalized super-twisting algorithm (Moreno & Osorio, "Strict
     Lyapunov functions for the super-twisting algorithm", IEEE TAC 57(4), 2012), phi1 = |s|^(1/2)
@@ -72,6 +74,14 @@ def beyond_crossover(s, beta):
 
 
 @njit
+def lead_model_step(a, u_applied, dt, lead):
+    """The inner loop's model, a' = (u - a) / lead, exactly discretized over dt (u held)."""
+    if lead <= 0.0:
+        return u_applied
+    return u_applied + (a - u_applied) * math.exp(-dt / lead)
+
+
+@njit
 def super_twisting_integral(w, s, excess, saturated, hold, dt, k2, boundary, w_max, beta):
     """w' = -k2 sat(s / boundary) (sign(s) for boundary 0), bounded by w_max, held while frozen or
     while the decoupling cut the axis and w' would push further into the limit (excess = u_cmd - u_app).
@@ -85,17 +95,17 @@ def super_twisting_integral(w, s, excess, saturated, hold, dt, k2, boundary, w_m
 @njit
 def _stsmc_step(dt, observe, have_innov, inputs, obs_gains, gains, limits, obs, law_state, results, q, thrust,
                 saturated):
-    """N vehicles: law -> decoupling -> integral -> observer. inputs = (y, pos_r, vel_r, acc_r, yaw,
-    innovation, frozen, acc_now, have_acc); results rows: u_cmd, sliding, u_applied, rpy, the new
-    observer state (x1, x2, x3), the new w. Without the achieved acceleration (have_acc False) the
-    law has no lead."""
-    y, pos_r, vel_r, acc_r, yaw, innov, frozen, acc_now, have_acc = inputs
+    """N vehicles: law -> decoupling -> integral, lead model -> observer. inputs = (y, pos_r, vel_r,
+    acc_r, yaw, innovation, frozen); law_state = (w, the lead model's acceleration); results rows:
+    u_cmd, sliding, u_applied, rpy, the new observer state (x1, x2, x3), the new w, the new model
+    acceleration."""
+    y, pos_r, vel_r, acc_r, yaw, innov, frozen = inputs
     c1, k1, k2, boundary, w_max, inj, lead, beta = (gains[0], gains[1], gains[2], gains[3], gains[4], gains[5],
                                                     gains[6], gains[7])
     lambda2 = obs_gains[1]
     x1, x2, x3 = obs
-    w = law_state[0]
-    u_cmd, s_out, u_app, rpy, new_w = results[0], results[1], results[2], results[3], results[7]
+    w, a_model = law_state[0], law_state[1]
+    u_cmd, s_out, u_app, rpy, new_w, new_a = results[0], results[1], results[2], results[3], results[7], results[8]
     sp = (u_app, rpy, q, thrust, saturated)
     new_obs = (results[4], results[5], results[6])
     for i in range(y.shape[0]):
@@ -103,10 +113,11 @@ def _stsmc_step(dt, observe, have_innov, inputs, obs_gains, gains, limits, obs, 
             e = innov[i, j] if have_innov else y[i, j] - x1[i, j]
             u_cmd[i, j], s_out[i, j] = stsmc_law(y[i, j], pos_r[i, j], vel_r[i, j], acc_r[i, j], e, x2[i, j],
                                                  x3[i, j], w[i, j], c1[i, j], k1[i, j], lambda2[i, j], inj[i, j],
-                                                 acc_now[i, j], lead[i, j] if have_acc else 0.0, beta[i, j])
+                                                 a_model[i, j], lead[i, j], beta[i, j])
         decouple_into(i, u_cmd[i, 0], u_cmd[i, 1], u_cmd[i, 2], yaw[i], limits, sp)
         for j in range(3):
             new_w[i, j] = super_twisting_integral(w[i, j], s_out[i, j], u_cmd[i, j] - u_app[i, j],
                                                   saturated[i, j], frozen[i], dt, k2[i, j], boundary[i, j],
                                                   w_max[i, j], beta[i, j])
+            new_a[i, j] = lead_model_step(a_model[i, j], u_app[i, j], dt, lead[i, j])
         observer_row(i, observe, frozen[i], y, u_app, dt, obs_gains, obs, new_obs)
