@@ -2,10 +2,10 @@
 with one fault injected by the simulator, and checks the outcome written beside it. The table of
 what was observed prints at the end of the run (tests/conftest.py).
 
-Every row flies the dirty default (issue 12): the `sih` airframe, and PX4 publishing the px4-sih
-estimate on LOCAL_POSITION_NED. The node flies on that estimate (`pose="mavlink"`, as a real Clover
-on EKF2) unless the camera is the point of the row (`pose="aruco"`, the sitl camera; PX4 still
-publishes its estimate, the node just does not fly on it). A bound on a deviation is scored on the
+Every row flies the dirty default (issue 12): the `sih` airframe, and PX4 publishing an estimate
+on LOCAL_POSITION_NED, not the truth. The node flies on the px4-sih estimate (`pose="mavlink"`, as
+a real Clover on EKF2) unless the camera is the point of the row (`pose="aruco"`, the sitl camera;
+PX4 still publishes its estimate, optical-flow there, see CAMERA). A bound on a deviation is scored on the
 position the node is given, as PX4 scores its own controller: the estimate's slow error (0.15 m
 horizontal, 0.8 m vertical std) is common to every controller and no controller can see it. The
 true deviation is shown beside it. Where a fault-free flight on the estimate already wanders
