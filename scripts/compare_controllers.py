@@ -6,8 +6,8 @@ issue 12's "Must show" targets checked against the figures.
 Every flight is `clover-stsmc fly --sitl --speed max` (node and simulator in one process on one
 virtual clock over real UDP: run.lockstep, what the CLI calls), the `fly --sitl` default helix
 (r 1 m, b 0.1 m/rad, w 0.5 rad/s, 2 m up, 30 s). The script prints, for each flight, the CLI command
-that flies it (the gain sets go through a --config YAML written into --out; the wind case's per-axis
-gust std has no scenario key, see WIND below). Cases:
+that flies it (the gain sets go through a --config YAML written into --out; the wind case's scenario
+is printed at the end). Cases:
 
 * dirty:  --estimator px4-sih --airframe sih (the node flies on the estimate, --pose mavlink);
 * paper:  the same with --paper-disturbance;
@@ -58,8 +58,7 @@ GAIN_SETS = {
 }
 # set keys outside control.gains
 CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3", "c1": "c1", "beta": "sta_linear_beta"}
-WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=1.0)
-WIND_GUST_STD_MPS = np.array([1.0, 1.0, 0.5])  # the issue's per-axis std; the scenario takes one scalar
+WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=(1.0, 1.0, 0.5))  # issue 12's per-axis std
 CASES = {
     # name: (scenario, pose, CLI flags)
     "dirty": (Scenario(airframe="sih", estimator=MODELS["px4-sih"]), "mavlink",
@@ -70,19 +69,6 @@ CASES = {
              "--estimator truth --airframe sih --sitl-scenario wind.yaml"),
     "clean": (Scenario(), "sitl", ""),
 }
-
-
-def per_axis_gusts(srv):
-    """Scale the simulator's unit-std gusts to WIND_GUST_STD_MPS per axis after each draw (the
-    scenario's gust_std_mps is one number for all three axes)."""
-    d = srv.v.disturbances
-    scale = WIND_GUST_STD_MPS / d.cfg.gust_std_mps
-    advance = d.advance
-
-    def scaled(t_s, dt_s):
-        advance(t_s, dt_s)
-        np.add(d._wind, d.gust * scale, out=d.wind)
-    d.advance = scaled
 
 
 def log_metrics(log_path, skip_s: float = SKIP_S) -> dict:
@@ -115,8 +101,7 @@ def fly_one(case: str, controller: str, gains: str | None, seed: int, out: Path,
     tag = f"{case}-{controller}{'-' + gains if gains else ''}-s{seed}{'' if failsafe else '-nofs'}"
     log_path = out / f"{tag}.csv"
     t0 = time.perf_counter()
-    r = lockstep(cfg, Mission(), log_path, controller, quiet=True, scenario=sc,
-                 server_hook=per_axis_gusts if case == "wind" else None)
+    r = lockstep(cfg, Mission(), log_path, controller, quiet=True, scenario=sc)
     wall = time.perf_counter() - t0
     row = {"case": case, "controller": controller + (f" {gains}" if gains else ""), "seed": seed,
            "exit": r.exit_code, "state": r.state,
@@ -215,8 +200,7 @@ def main(argv=None) -> int:
     for line in check(rows, sets):
         print(line)
     if "wind" in cases:
-        print("\nwind.yaml for the CLI (gust std 1 m/s on all three axes: the scenario has one std; "
-              "this script scales z to 0.5):\n  disturbance: {wind_ned_mps: [2, 1, 0], gust_std_mps: 1}")
+        print("\nwind.yaml for the CLI:\n  estimator: truth\n  disturbance: {wind_ned_mps: [2, 1, 0], gust_std_mps: [1, 1, 0.5]}")
     return 0 if all(r["exit"] == 0 for r in rows) else 1
 
 

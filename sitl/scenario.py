@@ -70,7 +70,9 @@ def load_scenario(path: str | Path | None) -> Scenario:
         sinusoid_amplitude_mps2=df.vector3("sinusoid_amplitude_mps2", dd.sinusoid_amplitude_mps2, -20, 20),
         sinusoid_omega_rad_s=df.number("sinusoid_omega_rad_s", dd.sinusoid_omega_rad_s, 0, 100),
         wind_ned_mps=df.vector3("wind_ned_mps", dd.wind_ned_mps, -30, 30),
-        gust_std_mps=df.number("gust_std_mps", dd.gust_std_mps, 0, 20),
+        # one std for all axes, or [north, east, down]
+        gust_std_mps=(df.vector3("gust_std_mps", dd.gust_std_mps, 0, 20)
+                      if isinstance(df.data.get("gust_std_mps"), list) else df.number("gust_std_mps", dd.gust_std_mps, 0, 20)),
         gust_time_constant_s=df.number("gust_time_constant_s", dd.gust_time_constant_s, 0, 100, lo_open=True),
         mass_scale=df.number("mass_scale", dd.mass_scale, 0.3, 3.0),
         hover_throttle_error=df.number("hover_throttle_error", dd.hover_throttle_error, -0.5, 0.5),

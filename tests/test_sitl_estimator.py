@@ -161,3 +161,14 @@ def test_a_batch_draws_independent_errors_with_the_same_statistics():
     assert p.shape == v.shape == (400, 3)
     assert 0.12 < p[:, 0].std() < 0.18 and 0.65 < p[:, 2].std() < 0.95  # across vehicles
     assert abs(np.corrcoef(p[:, 0], p[:, 1])[0, 1]) < 0.15
+
+
+def test_scenario_takes_a_gust_std_per_axis(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text("disturbance: {wind_ned_mps: [2, 1, 0], gust_std_mps: [1, 1, 0.5]}\n")
+    assert load_scenario(f).disturbance.gust_std_mps == (1.0, 1.0, 0.5)
+    f.write_text("disturbance: {gust_std_mps: 0.3}\n")
+    assert load_scenario(f).disturbance.gust_std_mps == 0.3
+    f.write_text("disturbance: {gust_std_mps: [1, -1, 0]}\n")
+    with pytest.raises(ConfigError, match="gust_std_mps"):
+        load_scenario(f)
