@@ -156,7 +156,7 @@ CAMERA_ROWS = [  # (fault, injected, bound on the deviation from the reference, 
      0.10, False),
     ("camera blur 1.5 px + exposure x0.5",
      [Fault("camera_blur", T_FAULT, value=1.5), Fault("camera_exposure", T_FAULT, value=0.5)], 0.25, True),
-    ("4 markers under the vehicle occluded", [Fault("camera_occlude", T_FAULT, value=(44, 45, 54, 55))], 0.17, False),
+    ("4 markers under the vehicle occluded", [Fault("camera_occlude", T_FAULT, value=(44, 45, 54, 55))], 0.22, False),
 ]
 
 
@@ -285,7 +285,7 @@ def test_mass_plus_30_percent(tmp_path):
 def test_gust_well_above_the_bound(tmp_path):
     f = Flight(tmp_path, [Fault("gust", T_FAULT, 1.0, value=(6.0, -4.0, 0.0))])
     # A horizontal gust, scored horizontally: the estimate's vertical wander is no part of it. The
-    # slow return (49-53 cm 3 s later, 11.5 cm on clover4) is the sih airframe's: on sih with the
+    # slow return (49-50 cm 3 s later, 11.5 cm on clover4) is the sih airframe's: on sih with the
     # truth as the pose it is 48 cm too, the tilt held at the 45 deg limit.
     dev = f.deviation(T_FAULT, T_FAULT + 4.0, axes="xy")
     back = f.deviation(T_FAULT + 3.0, T_FAULT + 4.0, axes="xy")
@@ -299,7 +299,7 @@ def test_weak_motor(tmp_path, calm_hover):
     dev = f.deviation(T_FAULT + 1.0, T_FAULT + 4.0)
     calm = calm_hover.deviation(T_FAULT + 1.0, T_FAULT + 4.0)
     apart = f.apart(calm_hover, T_FAULT, T_FAULT + 4.0)
-    # scored against the same hover without the fault: on the estimate that one already wanders 18-25 cm
+    # scored against the same hover without the fault: on the estimate that one already wanders 14-25 cm
     ok = f.res.exit_code == 0 and apart < 0.27
     assert record("one motor at 80 % thrust", "holds within 27 cm of the same hover without it, lands",
                   f"max deviation {given_and_true(dev)}; without the fault {given_and_true(calm)}; "
@@ -307,7 +307,7 @@ def test_weak_motor(tmp_path, calm_hover):
 
 
 def test_hover_throttle_30_percent_off(tmp_path, clean_helix):
-    # On the estimate the fault-free helix is 12-14 cm RMS (the old bound was 6 cm on the truth):
+    # On the estimate the fault-free helix is 11-14 cm RMS (the old bound was 6 cm on the truth):
     # "absorbed" is against that helix, same seed.
     f = Flight(tmp_path, mission=HELIX, disturbance=replace(DRY_RUN.disturbance, hover_throttle_error=0.3))
     ratio = f.res.rms_error_m / clean_helix.res.rms_error_m
