@@ -237,6 +237,12 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
 
     if args.sitl and args.sim_clock is not None:
         raise UserError("--sim-clock is for a simulator started by hand; --sitl runs on its simulator's clock already")
+    if args.sitl and cfg.node.pose == "aruco" and args.estimator is None and args.sitl_scenario is None:
+        # A Clover flying on its camera has EKF2 fusing that camera's pose (the node's
+        # VISION_POSITION_ESTIMATE), not GPS and baro: the node takes off from PX4's local position
+        # before its first camera frame, and px4-sih's 0.8 m vertical error would put the mission's
+        # frame that far off (the camera page's test hovered at 1.5 m for 2 m).
+        args.estimator = "vision"
     if args.sitl:
         if args.speed != "max":
             try:
