@@ -28,5 +28,5 @@ draw:
 gains: {C: [0.25, 0.5, 1.0], lead_s: [0.0, 0.15], beta: [0.0, 2.0], L: [2.0], c1: [1.5]}
 tv_max_per_s: 25
 tilt_p95_max_deg: 25
-peak_ratio_max: 40
+peak_ratio_max: 55               # the PID's own median line here is 63-65x; 40 left --tune no point (docs/campaigns.md)
 map: [estimator_scale, link_delay_s]
