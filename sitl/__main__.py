@@ -41,6 +41,8 @@ def build_parser(prog: str = "python -m sitl") -> argparse.ArgumentParser:
     p.add_argument("--duration-s", type=float, default=None)
     p.add_argument("--paper-disturbance", action="store_true", help="add the paper's (0.6, 0.4, 0.2) sin t")
     p.add_argument("--map", default=None, help="marker map for the synthetic downward camera (map, cmit or a file)")
+    p.add_argument("--dictionary", default=None,
+                   help="ArUco dictionary of a Clover .txt map's markers (default DICT_4X4_250), as the node's")
     p.add_argument("--camera-info", default=None, help="camera_info YAML of the synthetic camera (default Clover 4.2)")
     p.add_argument("--camera-port", type=int, default=0, help="TCP port the camera's frames are served on")
     p.add_argument("--spawn-ned", default=None, help="N,E where the vehicle stands at start (metres)")
@@ -104,7 +106,7 @@ def make_server(args):
         if map_path:
             from .camera import make_camera_server
             srv.camera = make_camera_server(map_path, args.camera_info or sc.camera_info, sc.camera,
-                                            args.camera_port, sc.seed)
+                                            args.camera_port, sc.seed, args.dictionary)
         from .faults import FaultInjector, parse_fault_flag
         faults = sc.faults + tuple(parse_fault_flag(f) for f in args.fault)
         if faults:

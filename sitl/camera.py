@@ -409,14 +409,16 @@ class CameraServer:
 
 
 def make_camera_server(map_path: str, camera_info: str | None, cfg: CameraConfig, port: int = 0,
-                       seed: int = 0) -> CameraServer:
+                       seed: int = 0, dictionary: str | None = None) -> CameraServer:
+    """The synthetic camera over map_path (its markers in `dictionary` for a Clover .txt map, which
+    cannot name one: the node's vision.dictionary), served on port."""
     from clover_stsmc.vision.camera import clover_camera, load_camera_info
     from clover_stsmc.vision.maps import load_map
 
     cam = load_camera_info(camera_info) if camera_info else clover_camera(cfg.width, cfg.height)
     if (cam.width, cam.height) != (cfg.width, cfg.height):
         cam = cam.rescaled(cfg.width, cfg.height)
-    camera = SyntheticCamera(load_map(map_path), cam, cfg=cfg, seed=seed)
+    camera = SyntheticCamera(load_map(map_path, dictionary), cam, cfg=cfg, seed=seed)
     lo, hi = camera.map.bounds_m()
     # The first frame compiles the renderer and draws the floor texture (seconds on a fresh
     # install): pay it before serving, not in flight.

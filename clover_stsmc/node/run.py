@@ -42,12 +42,12 @@ def with_sitl_vision(cfg: Config) -> Config:
     return cfg if cfg.vision.map else replace(cfg, vision=replace(cfg.vision, map="cmit"))
 
 
-def map_centre_ned(map_path: str) -> tuple:
+def map_centre_ned(map_path: str, dictionary: str | None = None) -> tuple:
     """Where the simulated vehicle stands: under the middle of the map, so the camera sees it."""
     from ..vision.maps import load_map
     from .mission import map_to_ned
 
-    lo, hi = load_map(map_path).bounds_m()
+    lo, hi = load_map(map_path, dictionary).bounds_m()
     c = map_to_ned([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0])
     return float(c[0]), float(c[1])
 
@@ -165,7 +165,9 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         cfg = with_sitl_vision(cfg)
         cam_port = free_tcp_port()
         cmd += ["--map", cfg.vision.map, "--camera-port", str(cam_port),
-                "--spawn-ned", ",".join(f"{v:g}" for v in map_centre_ned(cfg.vision.map))]
+                "--spawn-ned", ",".join(f"{v:g}" for v in map_centre_ned(cfg.vision.map, cfg.vision.dictionary))]
+        if cfg.vision.dictionary:  # the node's: the simulated camera prints the same markers
+            cmd += ["--dictionary", cfg.vision.dictionary]
         if cfg.vision.camera_info:
             cmd += ["--camera-info", cfg.vision.camera_info]
         camera_spec = f"sitl:127.0.0.1:{cam_port}"
@@ -268,7 +270,8 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     if cfg.node.pose == "aruco":
         cfg = with_sitl_vision(cfg)
         map_path = sc.map or cfg.vision.map
-        vb.state[:, 0:2] = map_centre_ned(map_path) if sc.spawn_ned_m == (0.0, 0.0) else sc.spawn_ned_m
+        vb.state[:, 0:2] = (map_centre_ned(map_path, cfg.vision.dictionary) if sc.spawn_ned_m == (0.0, 0.0)
+                            else sc.spawn_ned_m)
     else:
         vb.state[:, 0:2] = sc.spawn_ned_m
     ap = Autopilot(vb, preflight_failure=sc.preflight_failure)
@@ -278,7 +281,8 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     if map_path is not None:
         from sitl.camera import make_camera_server
 
-        srv.camera = make_camera_server(map_path, sc.camera_info or cfg.vision.camera_info, sc.camera, 0, sc.seed)
+        srv.camera = make_camera_server(map_path, sc.camera_info or cfg.vision.camera_info, sc.camera, 0, sc.seed,
+                                        cfg.vision.dictionary)
         camera_spec = f"sitl:127.0.0.1:{srv.camera.port}"
     if sc.faults:
         from sitl.faults import FaultInjector
