@@ -266,6 +266,22 @@ class Clover:
         # body FLU: forward along the heading, left 90 deg anticlockwise seen from above (NED: -90 deg)
         return base + np.array([c * x + s * y, s * x - c * y, -z])
 
+    def _set_yaw(self, yaw, frame_id: str) -> None:
+        """The heading the node holds from now on: yaw in frame_id (aruco_map/map: from the map's x axis
+        anticlockwise; ned: PX4's heading; body, navigate_target: relative to the heading now)."""
+        if not isinstance(yaw, (int, float)) or math.isinf(yaw):
+            raise UserError(f"yaw is an angle in radians or NaN (keep the heading), got {yaw!r}")
+        if math.isnan(yaw):
+            return
+        if frame_id in ("aruco_map", "map"):
+            ned = math.pi / 2 - yaw
+        elif frame_id == "ned":
+            ned = float(yaw)
+        else:
+            now = self.node.yaw_sp_rad if self.node.yaw_sp_rad is not None else self.node.home_yaw
+            ned = now - yaw  # FLU: positive to the left, anticlockwise from above
+        self.node.yaw_sp_rad = math.atan2(math.sin(ned), math.cos(ned))
+
     def _from_ned(self, p, frame_id: str) -> np.ndarray:
         if frame_id in ("aruco_map", "map"):
             return ned_to_map(p)
@@ -307,10 +323,11 @@ class Clover:
 
     # ------------------------------------------------------------------ the verbs
     def navigate(self, x: float = 0.0, y: float = 0.0, z: float = 0.0, speed: float = 0.5,
-                 frame_id: str = "aruco_map", auto_arm: bool = False) -> None:
+                 frame_id: str = "aruco_map", auto_arm: bool = False, yaw: float = math.nan) -> None:
         """Fly a straight line to (x, y, z), the reference never faster than `speed` (m/s); returns at
         once. The first call needs auto_arm=True: it arms, climbs straight up to the target's
-        height and returns once airborne (in FLY); the line to the target starts then."""
+        height and returns once airborne (in FLY); the line to the target starts then. yaw (rad,
+        in frame_id; NaN, the default: keep the heading) turns the vehicle, PX4 slewing to it."""
         if not (isinstance(speed, (int, float)) and 0 < speed <= 5):
             raise UserError(f"speed must be in (0, 5] m/s, got {speed!r}")
         target = self._to_ned(x, y, z, frame_id)
@@ -324,19 +341,23 @@ class Clover:
                 self._check_flying()
                 self._sleep()
         self._check_flying()
+        self._set_yaw(yaw, frame_id)
         self.reference.go_to(target, float(speed), NAVIGATE_ACCEL_MPS2)
 
-    def set_position(self, x: float = 0.0, y: float = 0.0, z: float = 0.0, frame_id: str = "aruco_map") -> None:
-        """Move the reference to (x, y, z) as fast as the node flies a jump (2 m/s, 2 m/s^2), smoothly."""
+    def set_position(self, x: float = 0.0, y: float = 0.0, z: float = 0.0, frame_id: str = "aruco_map",
+                     yaw: float = math.nan) -> None:
+        """Move the reference to (x, y, z) as fast as the node flies a jump (2 m/s, 2 m/s^2), smoothly;
+        yaw as navigate's."""
         self._check_flying()
+        self._set_yaw(yaw, frame_id)
         self.reference.go_to(self._to_ned(x, y, z, frame_id), SET_POSITION_SPEED_MPS, SET_POSITION_ACCEL_MPS2)
 
     def navigate_wait(self, x: float = 0.0, y: float = 0.0, z: float = 0.0, speed: float = 0.5,
                       frame_id: str = "aruco_map", auto_arm: bool = False, tolerance: float = 0.2,
-                      timeout_s: float = 60.0) -> Telemetry:
+                      timeout_s: float = 60.0, yaw: float = math.nan) -> Telemetry:
         """navigate, then wait (node clock, i.e. simulated time in a dry run) until within tolerance
         (m) of the target; TimeoutError after timeout_s."""
-        self.navigate(x, y, z, speed, frame_id, auto_arm)
+        self.navigate(x, y, z, speed, frame_id, auto_arm, yaw)
         target = self.reference.target()
         t_end = self.clock.now() + timeout_s
         while True:

@@ -75,6 +75,18 @@ def test_navigate_wait_arrives_telemetry_matches_truth_and_land_disarms(tmp_path
         # the map's +y); only the new target is checked, the landing below cuts the move short
         c.navigate(x=0.4, frame_id="navigate_target")
         assert np.allclose(ned_to_map(c.reference.target()), (target[0], target[1] + 0.9, 1.2), atol=0.05)
+        # yaw, in the Clover's words: 0 faces the map's x axis (the sitl took off facing +y, pi/2)
+        assert abs(c.get_telemetry().yaw - math.pi / 2) < 0.1
+        t = c.navigate_wait(target[0], target[1], 1.2, speed=0.6, yaw=0.0)
+        c.wait(6.0)  # the simulated PX4 slews a quarter turn in ~2 s and settles its 10 deg overshoot in ~6
+        t = c.get_telemetry()
+        assert abs(t.yaw) < 0.05 and math.dist((t.x, t.y, t.z), (target[0], target[1], 1.2)) < 0.1, t
+        c.set_position(0.0, 0.0, 0.0, frame_id="body", yaw=math.pi / 2)  # here, a quarter turn left
+        c.wait(6.0)
+        t = c.get_telemetry()
+        assert abs(t.yaw - math.pi / 2) < 0.05, t
+        with pytest.raises(UserError, match="yaw"):
+            c.navigate(target[0], target[1], 1.2, yaw=math.inf)
         result = c.land()
         assert result.state == "DONE" and result.exit_code == 0
         t = c.get_telemetry()

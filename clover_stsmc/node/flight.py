@@ -119,6 +119,7 @@ class Node:
         self.plan: FlightPlan | None = None
         self.t_armed = None
         self.home_yaw = 0.0
+        self.yaw_sp_rad: float | None = None  # NED heading to hold in flight; None: the take-off heading
         self.hover_thrust = cfg.control.limits.hover_thrust
         self.tilt_max_deg = cfg.control.limits.tilt_max_deg
         self.params_asked_t = -math.inf
@@ -596,7 +597,8 @@ class Node:
         self.row["attitude_age_s"] = now - tel.attitude_t
         gating = FC.Gating(np.array([frozen]), np.array([self.state in OWNING]),
                            np.array([-math.inf if self.t_armed is None else self.t_armed]))
-        self.core, out = FC.control(self.core, self.ctrl, now, ref, np.array([self.home_yaw]), gating, attitude,
+        yaw = self.home_yaw if self.yaw_sp_rad is None else self.yaw_sp_rad
+        self.core, out = FC.control(self.core, self.ctrl, now, ref, np.array([yaw]), gating, attitude,
                                     self.stats.period_s, self.fc_params)
         est, thrust = out.estimate, float(out.thrust[0])
         if not out.finite[0]:
