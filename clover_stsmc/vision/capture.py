@@ -38,18 +38,33 @@ class Frame:
 
 
 class SitlCamera:
-    """Frames from sitl's CameraServer; capture time = arrival - the age the sender stamped."""
+    """Frames from sitl's CameraServer; capture time = arrival - the age the sender stamped.
+
+    Each frame's pixels are received straight into the array handed on (recv_into: one copy,
+    kernel to frame; no 1 MB receive buffer allocated per read, no growing and trimming of a byte
+    buffer), and wait() wakes only once the rest of the frame is in (SO_RCVLOWAT), not at every
+    TCP segment of it: 0.2 ms a frame less at 320x240 (docs/install.md, "CPU budget")."""
 
     name = "sitl"
+    HEADER_SIZE = struct.calcsize(FRAME_HEADER)
 
     def __init__(self, host: str, port: int, connect_timeout_s: float = 5.0):
         self.addr = (host, port)
         self.sock = None
-        self.buf = bytearray()
         self.received = 0
         self.lost = 0
         self._last_seq = 0
+        self._frame_px = 0  # the last frame's pixel count: what wait() expects after a header
         self._connect_deadline = time.monotonic() + connect_timeout_s
+        self._reset()
+
+    def _reset(self):
+        """At a frame boundary: a new connection's stream starts with a header."""
+        self._header = bytearray(self.HEADER_SIZE)
+        self._header_got = 0
+        self._pending = None  # (seq, age_s, image, flat uint8 view) of the frame being received
+        self._pixels_got = 0
+        self._lowat = 0
 
     def _connect(self):
         s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -61,49 +76,80 @@ class SitlCamera:
             return
         s.setblocking(False)
         self.sock = s
+        self._reset()
+
+    def _drop_connection(self):
+        self.sock.close()
+        self.sock = None
+        self._reset()
 
     def poll(self, now: float) -> list[Frame]:
         if self.sock is None:
             self._connect()
             if self.sock is None:
                 return []
-        while True:
+        out = []
+        while self.sock is not None:
             try:
-                chunk = self.sock.recv(1 << 20)
+                if self._pending is None:
+                    n = self.sock.recv_into(memoryview(self._header)[self._header_got:])
+                else:
+                    n = self.sock.recv_into(self._pending[3][self._pixels_got:])
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
-                chunk = b""
-            if not chunk:
-                self.sock.close()
-                self.sock = None
+                n = 0
+            if not n:
+                self._drop_connection()
                 break
-            self.buf += chunk
-        out = []
-        hsize = struct.calcsize(FRAME_HEADER)
-        while len(self.buf) >= hsize:
-            magic, seq, w, h, _t_cap, age = struct.unpack_from(FRAME_HEADER, self.buf)
-            if magic != FRAME_MAGIC:  # lost sync: drop what we have
-                self.buf.clear()
-                break
-            if len(self.buf) < hsize + w * h:
-                break
-            img = np.frombuffer(bytes(self.buf[hsize:hsize + w * h]), dtype=np.uint8).reshape(h, w)
-            del self.buf[:hsize + w * h]
+            if self._pending is None:
+                self._header_got += n
+                if self._header_got < self.HEADER_SIZE:
+                    continue
+                magic, seq, w, h, _t_cap, age = struct.unpack(FRAME_HEADER, self._header)
+                self._header_got = 0
+                if magic != FRAME_MAGIC:  # lost sync: start again on a fresh stream
+                    self._drop_connection()
+                    break
+                image = np.empty((h, w), dtype=np.uint8)
+                self._pending = (seq, age, image, memoryview(image.reshape(-1)))
+                self._pixels_got = 0
+                self._frame_px = w * h
+                if w * h:
+                    continue
+            else:
+                self._pixels_got += n
+            seq, age, image, flat = self._pending
+            if self._pixels_got < len(flat):
+                continue
+            self._pending = None
             if self._last_seq and seq > self._last_seq + 1:
                 self.lost += seq - self._last_seq - 1
             self._last_seq = seq
             self.received += 1
-            out.append(Frame(img, now - age, seq))
+            out.append(Frame(image, now - age, seq))
         return out
 
+    def _wake_at(self) -> int:
+        """Bytes still missing of the frame under way (a whole frame of the last size if none is)."""
+        if self._pending is not None:
+            return len(self._pending[3]) - self._pixels_got
+        missing = self.HEADER_SIZE - self._header_got
+        if self._header_got == 0:
+            missing += self._frame_px
+        return missing
+
     def wait(self, timeout_s: float):
-        """Until bytes arrive (maybe a frame's first part only) or timeout_s: the pose worker
-        sleeps here instead of polling every few ms."""
+        """Until the frame under way is in (or the connection ended), at most timeout_s: the pose
+        worker sleeps here instead of polling every few ms."""
         if self.sock is None:
             time.sleep(min(timeout_s, 0.01))  # not connected: poll() retries the connection
             return
         try:
+            lowat = self._wake_at()
+            if lowat != self._lowat:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVLOWAT, max(1, lowat))
+                self._lowat = lowat
             select.select([self.sock], [], [], timeout_s)
         except (OSError, ValueError):
             time.sleep(min(timeout_s, 0.01))  # closed meanwhile: poll() says so
