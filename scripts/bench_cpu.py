@@ -19,7 +19,9 @@ Setups:
 The runs alternate between the pose sources (a loaded machine drifts; compare within one run).
 Per tick = CPU s / FLY ticks. Per frame = what the camera run costs above the no-camera runs' per
 tick cost (mean of this invocation's no-camera runs of the same setup and tree), over the poses it
-accepted. Each command is printed before it runs.
+accepted. "main thr" is the node's main thread alone (/proc/PID/task/PID/stat: the control loop and
+the link), "others" the rest of the process (with the camera: the pose worker, mostly), and
+"others/pose" that per accepted pose. Each command is printed before it runs.
 
 `--tree A B`: run the code of source folders A and B (copies of the repository, e.g. before and
 after a change) alternately, each run importing clover_stsmc and sitl from its folder.
@@ -48,11 +50,23 @@ TRANSITION = re.compile(r"\[\s*([-\d.]+) s\] (\w+) -> (\w+):")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
-def cpu_s(pid: int) -> float:
-    """utime + stime of the process itself (its threads; not its children)."""
-    with open(f"/proc/{pid}/stat") as f:
+def _stat_cpu_s(path: str) -> float:
+    with open(path) as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def cpu_s(pid: int) -> float:
+    """utime + stime of the process itself (its threads; not its children)."""
+    return _stat_cpu_s(f"/proc/{pid}/stat")
+
+
+def main_thread_cpu_s(pid: int) -> float:
+    """utime + stime of the process's main thread alone (the node's control loop and link)."""
+    try:
+        return _stat_cpu_s(f"/proc/{pid}/task/{pid}/stat")
+    except OSError:
+        return float("nan")
 
 
 TREE: str | None = None  # --tree: the source folder the runs import clover_stsmc and sitl from
@@ -110,9 +124,9 @@ def run_one(args, setup: str, pose: str, tmp: Path, k: int, tree: str | None = N
                 continue
             t, old, new = float(m.group(1)), m.group(2), m.group(3)
             if new == "FLY":
-                c_in, t_in = cpu_s(proc.pid), t
+                c_in, m_in, t_in = cpu_s(proc.pid), main_thread_cpu_s(proc.pid), t
             elif old == "FLY":
-                c_out, t_out = cpu_s(proc.pid), t
+                c_out, m_out, t_out = cpu_s(proc.pid), main_thread_cpu_s(proc.pid), t
         proc.wait()
     finally:
         if proc.poll() is None:
@@ -129,7 +143,7 @@ def run_one(args, setup: str, pose: str, tmp: Path, k: int, tree: str | None = N
     flight_s = t_out - t_in
     cpu = c_out - c_in
     return {"tree": Path(tree).name if tree else "", "setup": setup, "pose": pose, "run": k, "flight_s": flight_s, "cpu_s": cpu, "ticks": len(fly),
-            "poses": poses, "rate_hz": len(fly) / flight_s, "cpu_per_s": cpu / flight_s,
+            "loop_per_s": (m_out - m_in) / flight_s, "poses": poses, "rate_hz": len(fly) / flight_s, "cpu_per_s": cpu / flight_s,
             "per_tick_ms": cpu / len(fly) * 1e3, "exit": proc.returncode}
 
 
@@ -159,7 +173,7 @@ def main():
     load = os.getloadavg()
     print(f"\nload average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {os.cpu_count()} CPUs")
     print(f"{'tree':<8} {'setup':<6} {'pose source':<12} {'run':>3} {'flight s':>8} {'loop rate':>9} {'CPU s/flight s':>14} "
-          f"{'per tick':>9} {'poses/s':>7} {'per frame':>10}")
+          f"{'main thr':>8} {'others':>7} {'per tick':>9} {'poses/s':>7} {'per frame':>10} {'others/pose':>11}")
     for r in rows:
         base = [b["per_tick_ms"] for b in rows if b["setup"] == r["setup"] and b["pose"] == "sitl"
                 and b["tree"] == r["tree"]]
@@ -168,8 +182,11 @@ def main():
             above_ms = r["cpu_s"] * 1e3 - sum(base) / len(base) * r["ticks"]
             frame = f"{above_ms / r['poses']:.2f} ms"
         pose = "mavlink" if r["setup"] == "wall" and r["pose"] == "sitl" else r["pose"]
+        others = r["cpu_per_s"] - r["loop_per_s"]  # the pose worker (and any capture thread), mostly
+        per_pose = f"{others * r['flight_s'] / r['poses'] * 1e3:.2f} ms" if r["pose"] == "aruco" and r["poses"] else ""
         print(f"{r['tree']:<8} {r['setup']:<6} {pose:<12} {r['run']:>3} {r['flight_s']:8.1f} {r['rate_hz']:7.1f}Hz "
-              f"{r['cpu_per_s']:14.3f} {r['per_tick_ms']:6.2f} ms {r['poses'] / r['flight_s']:7.1f} {frame:>10}")
+              f"{r['cpu_per_s']:14.3f} {r['loop_per_s']:8.3f} {others:7.3f} {r['per_tick_ms']:6.2f} ms "
+              f"{r['poses'] / r['flight_s']:7.1f} {frame:>10} {per_pose:>11}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,79 @@
+"""The estimator's CPU per frame back to back vs at the camera's cadence (docs/install.md, "CPU budget").
+
+    python scripts/bench_vision_cadence.py [--frames 200] [--height-m 2.0 3.4] [--fps 40] [--blocks 4]
+
+Renders a tracking path over the shipped `cmit` map (320x240, climbing from the first to the second
+height, as the CPU bench's helix does), then runs the same frames through one PoseEstimator
+(detect + pose, tracking) in alternating blocks: back to back (as `bench_vision.py` times it) and
+one frame per camera period with the thread asleep in between (as the node's pose worker runs).
+Timed in this thread's CPU seconds (time.thread_time), so a sleep costs nothing; what differs is
+what the same work costs after 20-odd ms in which other threads and processes ran on the core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import cv2
+import numpy as np
+
+from clover_stsmc.node.run import map_centre_ned
+from clover_stsmc.vision.camera import clover_camera
+from clover_stsmc.vision.estimator import PoseEstimator
+from clover_stsmc.vision.maps import load_map, rot_zyx
+from sitl.camera import SyntheticCamera
+
+
+def run_block(est: PoseEstimator, path, t0_s: float, period_s: float, paced: bool) -> float:
+    """Thread CPU seconds per frame over the path; `paced`: one frame per period_s of wall time."""
+    est.last = None
+    cpu = 0.0
+    next_wall = time.monotonic()
+    for k, f in enumerate(path):
+        if paced:
+            next_wall += period_s
+        c0 = time.thread_time()
+        est.estimate(f, t0_s + k * period_s)
+        cpu += time.thread_time() - c0
+        if paced:
+            time.sleep(max(0.0, next_wall - time.monotonic()))
+    return cpu / len(path)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--height-m", type=float, nargs=2, default=[2.0, 3.4])
+    ap.add_argument("--fps", type=float, default=40.0)
+    ap.add_argument("--blocks", type=int, default=4, help="pairs of blocks (back to back, paced), alternated")
+    args = ap.parse_args()
+    cv2.setNumThreads(1)  # as the node's pose worker
+    m = load_map("cmit")
+    cam = clover_camera(320, 240)
+    sc = SyntheticCamera(m, cam)
+    c = map_centre_ned("cmit")
+    h0, h1 = args.height_m
+    path = []
+    for k in range(args.frames):
+        a = 0.5 * k / args.fps  # the helix: 1 m radius, 0.5 rad/s
+        h = h0 + (h1 - h0) * k / max(1, args.frames - 1)
+        path.append(sc.render([c[0] + math.cos(a), c[1] + math.sin(a), -h], rot_zyx(a, 0.03, -0.02)))
+    est = PoseEstimator(m, cam)
+    period_s = 1.0 / args.fps
+    rows = {"back to back": [], "paced": []}
+    for b in range(args.blocks):
+        for name, paced in (("back to back", False), ("paced", True)):
+            rows[name].append(run_block(est, path, b * 1000.0 + (500.0 if paced else 0.0), period_s, paced))
+    print(f"{args.frames} frames, {h0:g}-{h1:g} m, {est.stats.poses} poses of {est.stats.frames}; "
+          f"ms of thread CPU per frame, blocks alternated:")
+    for name, v in rows.items():
+        print(f"  {name:<13} " + " ".join(f"{x * 1e3:.2f}" for x in v) + f"   median {np.median(v) * 1e3:.2f}")
+
+
+if __name__ == "__main__":
+    from clover_stsmc import _jit
+
+    _jit.configure()
+    main()
