@@ -256,8 +256,7 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
         log.info("simulated PX4: %s estimate, %s airframe, node on --pose %s%s", est, af, cfg.node.pose,
                  "" if (est, af) == ("truth", "clover4") else " (the clean simulator: --estimator truth --airframe clover4)")
         if args.speed == "max":
-            from sitl.scenario import load_scenario
-            sc = load_scenario(args.sitl_scenario)
+            sc = sc0
             if args.paper_disturbance:
                 sc = replace(sc, disturbance=replace(sc.disturbance, sinusoid_amplitude_mps2=(0.6, 0.4, 0.2)))
             if args.estimator:
