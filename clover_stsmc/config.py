@@ -58,6 +58,11 @@ class ControlConfig:
     # The generalized STA's linear terms beyond |s| = 1 / beta^2 (control/stsmc.py), per axis,
     # (m/s)^(-1/2); 0: the plain STA. They give the low-C law back a far-off vehicle's pull (a gust).
     sta_linear_beta: tuple = (2.0, 2.0, 0.0)
+    # Per axis, m/s: inside |sigma| < boundary both super-twisting terms are linear (sqrt|sigma| ->
+    # sigma / sqrt(boundary), sign -> sigma / boundary), so their small-signal gain is finite. The
+    # square root's infinite slope at 0 is what kept a 1.8 Hz line on the SIH loop with a perfect
+    # estimate (docs/control-lag.md, "The boundary layer"); 0: the plain STA.
+    sta_boundary_m_s: tuple = (0.1, 0.1, 0.0)
     gains: dict = field(default_factory=dict)  # explicit overrides, each (x, y, z)
     limits: LimitsConfig = LimitsConfig()
     pid: PidGains = PidGains()
@@ -215,6 +220,7 @@ def parse_control(f: Fields) -> ControlConfig:
                              else f.vector3("sta_rate_bound_mps3", d.sta_rate_bound_mps3, 0, 1000, lo_open=True)),
         inner_loop_lead_s=f.vector3("inner_loop_lead_s", d.inner_loop_lead_s, 0, 1),
         sta_linear_beta=f.vector3("sta_linear_beta", d.sta_linear_beta, 0, 100),
+        sta_boundary_m_s=f.vector3("sta_boundary_m_s", d.sta_boundary_m_s, 0, 10),
         gains=gains, limits=lim, pid=pid,
     )
     f.done()
@@ -235,8 +241,10 @@ def load_config(path: str | Path | None) -> Config:
 
 
 def paper_design(cfg: ControlConfig) -> ControlConfig:
-    """The paper's own law: C = L, no lead, no linear terms (its simulation has no inner-loop lag)."""
-    return replace(cfg, sta_rate_bound_mps3=None, inner_loop_lead_s=(0.0, 0.0, 0.0), sta_linear_beta=(0.0, 0.0, 0.0))
+    """The paper's own law: C = L, no lead, no linear terms, no boundary layer (its simulation has no
+    inner-loop lag)."""
+    return replace(cfg, sta_rate_bound_mps3=None, inner_loop_lead_s=(0.0, 0.0, 0.0), sta_linear_beta=(0.0, 0.0, 0.0),
+                   sta_boundary_m_s=(0.0, 0.0, 0.0))
 
 
 def with_overrides(cfg: ControlConfig, **kw) -> ControlConfig:
@@ -260,7 +268,7 @@ def stsmc_gains(cfg: ControlConfig, n: int = 1) -> StsmcGains:
     C = cfg.disturbance_rate_bound_mps3 if cfg.sta_rate_bound_mps3 is None else cfg.sta_rate_bound_mps3
     k1, k2 = super_twisting_gains(C)
     g = cfg.gains
-    return StsmcGains.make(cfg.c1, g.get("k1", k1), g.get("k2", k2), g.get("boundary_m_s", 0.0),
+    return StsmcGains.make(cfg.c1, g.get("k1", k1), g.get("k2", k2), g.get("boundary_m_s", cfg.sta_boundary_m_s),
                            cfg.disturbance_bound_mps2, 1.0 if cfg.cancel_observer_injection else 0.0,
                            cfg.inner_loop_lead_s, cfg.sta_linear_beta, n=n)
 

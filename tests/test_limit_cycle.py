@@ -91,3 +91,28 @@ def test_the_shipped_law_does_not_limit_cycle(flights):
     assert st["rms_measured_m"] < 1.1 * paper["rms_measured_m"], flights  # as well as the paper's law
     assert st["tilt_sp_p95_deg"] < 0.65 * paper["tilt_sp_p95_deg"], flights
     assert st["u_tv_per_s"] < 0.6 * paper["u_tv_per_s"], flights
+
+
+# The SIH quad and its inner loop (t63 0.18 s, 9.5 % overshoot) with PX4 publishing the truth: no
+# noise at all, so a line here is the law's own cycle with the loop's lag, not a noise response.
+SIH_TRUTH = Scenario(airframe="sih", estimator=MODELS["truth"])
+SIH_TRUTH_TILT_RATIO_MAX = 1.5
+SIH_TRUTH_PEAK_RATIO_MAX = 12.0
+
+
+def test_no_cycle_behind_the_sih_loop_on_a_perfect_estimate(tmp_path):
+    """Without the boundary layer (`sta_boundary_m_s: [0, 0, 0]`) this failed: a 1.8 Hz line at 24x
+    the band's median and a tilt p95 1.7x the PID's (6.0 vs 3.5 deg), the square root's infinite
+    slope at sigma = 0 against the loop's second-order phase; with it: 6x and 1.3x (4.7 deg)."""
+    m = {}
+    for name, control in (("pid", ControlConfig()), ("shipped", ControlConfig()),
+                          ("no-layer", ControlConfig(sta_boundary_m_s=(0.0, 0.0, 0.0)))):
+        r = lockstep(replace(CFG, control=control), HELIX, tmp_path / f"{name}.csv",
+                     "pid" if name == "pid" else "stsmc", scenario=SIH_TRUTH)
+        assert r.exit_code == 0, (name, r.state, r.reason)
+        m[name] = flight_metrics(r.log_path)
+        m[name]["rms_truth_m"] = r.truth_rms_error_m
+    assert not limit_cycle_violations(m["shipped"], m["pid"], SIH_TRUTH_TILT_RATIO_MAX, SIH_TRUTH_PEAK_RATIO_MAX), m
+    assert m["shipped"]["rms_truth_m"] < 0.025, m  # the layer costs no tracking: 1.7 cm (PID 24)
+    # The square root alone keeps the line: the layer is what removes it.
+    assert limit_cycle_violations(m["no-layer"], m["pid"], SIH_TRUTH_TILT_RATIO_MAX, SIH_TRUTH_PEAK_RATIO_MAX), m

@@ -287,6 +287,12 @@ class _AxisPid:
         return u
 
 
+def _sqrt_layer(s, boundary):
+    """control/stsmc.sqrt_layer, vectorized."""
+    b = np.asarray(boundary, dtype=float)
+    return np.where(np.abs(s) < b, s / np.sqrt(np.where(b > 0, b, 1.0)), np.sqrt(np.abs(s)) * np.sign(s))
+
+
 def _twisting_integral(g, s, w, dt_s):
     bl = g["boundary_m_s"]
     w_dot = -g["k2"] * np.where(bl > 0, np.clip(s / np.where(bl > 0, bl, 1.0), -1, 1), np.sign(s))
@@ -374,7 +380,7 @@ def simulate_axis(gains: AxisGains, lag: LagModel = LagModel(), noise: NoiseMode
             u = pid.command(x1, x2, xr, vr, ar)
         else:
             u = (-g["c1"] * (x2 - vr) + ar - x3 - lead * g["c1"] * acc_err + lead * jr
-                 - g["k1"] * np.sqrt(np.abs(s)) * np.sign(s) + w)
+                 - g["k1"] * _sqrt_layer(s, g["boundary_m_s"]) + w)
         u = np.clip(u, -u_max_mps2, u_max_mps2)
         w = _twisting_integral(g, s, w, dt)
         a_model = np.where(lead > 0, u + (a_model - u) * np.exp(-dt / np.where(lead > 0, lead, 1.0)), u)

@@ -6,7 +6,10 @@ observer's velocity x2 and disturbance x3:
     s  = c1 (y - xr) + (x2 - vr)                                  (27)
     u  = -c1 (x2 - vr) + ar - x3 - lambda2 |e|^(1/3) sign(e)      equivalent part
          - k1 |s|^(1/2) sign(s) + w                               super-twisting part (28)
-    w' = -k2 sign(s)            (or sat(s / boundary))
+    w' = -k2 sign(s)
+
+With a boundary layer b > 0 both super-twisting terms are linear inside |s| < b: |s|^(1/2) sign(s)
+becomes s / sqrt(b) (continuous at b) and sign(s) becomes s / b.
 
 The disturbance term is the observer's own third state (ERRATA 3), not a
 second integral of sign(e). The super-twisting exponent is 1/2 (ERRATA 2).
@@ -35,7 +38,7 @@ def sliding_variable(y, xr, x2, vr, c1):
 
 
 @njit
-def stsmc_law(y, xr, vr, ar, e, x2, x3, w, c1, k1, lambda2, inj, a, lead, beta):
+def stsmc_law(y, xr, vr, ar, e, x2, x3, w, c1, k1, lambda2, inj, a, lead, beta, boundary):
     """Eq. (28) on one axis: returns (u_cmd, sigma). e is the observer's innovation (measured minus
     estimated position), whose injection lambda2 |e|^(1/3) sign(e) the law cancels when inj is 1.
 
@@ -52,7 +55,12 @@ def stsmc_law(y, xr, vr, ar, e, x2, x3, w, c1, k1, lambda2, inj, a, lead, beta):
     Lyapunov functions for the super-twisting algorithm", IEEE TAC 57(4), 2012), phi1 = |s|^(1/2)
     sign(s) + beta s, here only beyond |s| = 1/beta^2 where they overtake the square root: near
     s = 0 it is the STA with the gains k1, k2, and a far-off vehicle (a gust, a resync) is pulled
-    back as by high gains while the small gains set the chattering."""
+    back as by high gains while the small gains set the chattering.
+
+    boundary > 0: inside |s| < boundary the square root is the line s / sqrt(boundary) (and w' is
+    -k2 s / boundary, super_twisting_integral): the law's small-signal gain is finite there, which
+    is what a lagged inner loop needs of it (the square root's infinite slope at s = 0 sustained a
+    1.8 Hz line behind the SIH loop with a perfect estimate)."""
     s = sliding_variable(y, xr, x2, vr, c1)
     injection = inj * lambda2 * signed_cbrt(e)
     u_eq = -c1 * (x2 - vr) + ar - x3 - injection
@@ -60,8 +68,16 @@ def stsmc_law(y, xr, vr, ar, e, x2, x3, w, c1, k1, lambda2, inj, a, lead, beta):
         acc_err = a + x3 - ar
         s += lead * (c1 * (x2 - vr) + acc_err)
         u_eq -= lead * c1 * acc_err
-    u = u_eq - k1 * (math.sqrt(abs(s)) * sign(s) + beta * beyond_crossover(s, beta)) + w
+    u = u_eq - k1 * (sqrt_layer(s, boundary) + beta * beyond_crossover(s, beta)) + w
     return u, s
+
+
+@njit
+def sqrt_layer(s, boundary):
+    """|s|^(1/2) sign(s), linear inside |s| < boundary (boundary 0: the square root everywhere)."""
+    if abs(s) < boundary:
+        return s / math.sqrt(boundary)
+    return math.sqrt(abs(s)) * sign(s)
 
 
 @njit
@@ -113,7 +129,7 @@ def _stsmc_step(dt, observe, have_innov, inputs, obs_gains, gains, limits, obs, 
             e = innov[i, j] if have_innov else y[i, j] - x1[i, j]
             u_cmd[i, j], s_out[i, j] = stsmc_law(y[i, j], pos_r[i, j], vel_r[i, j], acc_r[i, j], e, x2[i, j],
                                                  x3[i, j], w[i, j], c1[i, j], k1[i, j], lambda2[i, j], inj[i, j],
-                                                 a_model[i, j], lead[i, j], beta[i, j])
+                                                 a_model[i, j], lead[i, j], beta[i, j], boundary[i, j])
         decouple_into(i, u_cmd[i, 0], u_cmd[i, 1], u_cmd[i, 2], yaw[i], limits, sp)
         for j in range(3):
             new_w[i, j] = super_twisting_integral(w[i, j], s_out[i, j], u_cmd[i, j] - u_app[i, j],
