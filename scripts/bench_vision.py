@@ -4,7 +4,8 @@
 
 Prints, per resolution: OpenCV's detector alone (the full one, three threshold windows: a frame
 from scratch), the detector tracking uses alone (one window sized from the last pose), detect +
-pose from scratch, detect + pose tracking (what the node runs per frame in flight), and the
+pose from scratch, detect + pose tracking (what the node runs per frame in flight: the map's codes only
+while tracking, as ArucoPose sets it), and the
 synthetic camera's render time (the simulator's cost, not the node's). Timed in CPU seconds of
 this process (time.process_time, OpenCV on one thread): a machine shared with other work changes
 wall-clock rates from run to run, far less the CPU a frame takes.
@@ -63,6 +64,7 @@ def main():
         path = [sc.render([4.0 + 0.025 * k, 4.5 + 0.3 * math.sin(0.05 * k), -1.5], rot_zyx(0.01 * k, 0.03, -0.02))
                 for k in range(args.frames)]
         est = PoseEstimator(m, cam)
+        est.track_map_ids_only = True  # as a flight's pose source (ArucoPose) sets it
         t0 = time.process_time()
         for r in range(args.repeat):
             est.last = None

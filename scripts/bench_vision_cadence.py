@@ -61,6 +61,7 @@ def main():
         h = h0 + (h1 - h0) * k / max(1, args.frames - 1)
         path.append(sc.render([c[0] + math.cos(a), c[1] + math.sin(a), -h], rot_zyx(a, 0.03, -0.02)))
     est = PoseEstimator(m, cam)
+    est.track_map_ids_only = True  # as a flight's pose source (ArucoPose) sets it; an older tree ignores it
     period_s = 1.0 / args.fps
     rows = {"back to back": [], "paced": []}
     for b in range(args.blocks):

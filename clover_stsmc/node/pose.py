@@ -150,6 +150,10 @@ class ArucoPose:
         self.vision_seen = False
         from ..vision.page import serving
         self.page = serving()  # the camera page of `fly --http`: handed every frame, never waited for
+        # A flight with no page to show foreign markers: while tracking, the detector looks for the
+        # map's codes only (the same poses; PoseEstimator._map_codes).
+        if link is not None and self.page is None:
+            self.est.track_map_ids_only = True
         self._armed_t = None
         self._px4: list[PoseMeasurement] = []
         if link is not None:

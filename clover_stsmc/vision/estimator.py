@@ -210,9 +210,14 @@ class PoseEstimator:
         self.detector_cfg = detector
         self.detector = make_detector(camera.width, marker_map.dictionary, detector)
         self._tracking: dict = {}  # window size -> detector with that one threshold window
+        # While tracking, look only for the map's own codes (see _map_codes): set by a flight's pose
+        # source (ArucoPose) when nothing shows the frames' foreign markers (the camera page).
+        self.track_map_ids_only = False
+        self._id_tables: dict = {}  # id() of a map-codes-only detector -> the map's ids by code index
         self.cell_m = float(np.median([m.length_m for m in marker_map.markers])) / (
             get_dictionary(marker_map.dictionary).markerSize + 2)
         self.floor_z_m = float(np.median(marker_map.corners()[:, :, 2]))
+        self._centres_m = marker_map.corners().mean(axis=1)  # (M, 3), for the tracking gate
         self.stats = Stats()
         self._probe_t = None  # when the other dictionaries were last tried
         self._probe_detectors: dict = {}
@@ -225,7 +230,28 @@ class PoseEstimator:
     def set_camera(self, camera: CameraInfo):
         self.cam = camera
         self.detector = make_detector(camera.width, self.map.dictionary, self.detector_cfg)
-        self._tracking = {}
+        self._tracking, self._id_tables = {}, {}
+
+    def _map_codes(self, det):
+        """The detector `det` with a dictionary of the map's codes only, or None where that could
+        change a map marker's reading. OpenCV reads a candidate as the dictionary's first code within
+        int(maxCorrectionBits x errorCorrectionRate) bits; at 0 (DICT_4X4_*: 1 x 0.6) only an exact
+        match counts, and a code matches one id at most, so every map marker reads the same with
+        its id's code alone, at the same corners. What the smaller dictionary does not do: read
+        the candidates that are not map markers against the other codes (a candidate that is no
+        marker, most of them, is compared with every code in four rotations: with DICT_4X4_250
+        and a 100-marker map, 1.32 -> 1.20 ms a frame at 320x240). So a foreign id (not in the
+        map) goes uncounted while tracking; a frame detected in full still reports it."""
+        d, p = det.getDictionary(), det.getDetectorParameters()
+        if int(d.maxCorrectionBits * p.errorCorrectionRate) != 0:
+            return None
+        ids = sorted({m.id for m in self.map.markers if 0 <= m.id < d.bytesList.shape[0]})
+        import cv2
+
+        det = cv2.aruco.ArucoDetector(cv2.aruco.Dictionary(np.ascontiguousarray(d.bytesList[ids]), d.markerSize,
+                                                           d.maxCorrectionBits), p)
+        self._id_tables[id(det)] = np.array(ids, dtype=int)
+        return det
 
     def _tracking_detector(self):
         """While tracking, one adaptive-threshold window sized to the markers' cells at the last
@@ -237,18 +263,25 @@ class PoseEstimator:
             return None
         cell_px = self.cam.K[0, 0] * self.cell_m / height
         win = int(min(max(2 * cell_px + 1, 3), 23)) | 1
-        det = self._tracking.get(win)
+        key = (win, self.track_map_ids_only)
+        det = self._tracking.get(key)
         if det is None:
-            det = self._tracking[win] = make_detector(self.cam.width, self.map.dictionary,
-                                                      replace(self.detector_cfg, adaptive_thresh_win_size_min=win,
-                                                              adaptive_thresh_win_size_max=win))
+            det = make_detector(self.cam.width, self.map.dictionary,
+                                replace(self.detector_cfg, adaptive_thresh_win_size_min=win,
+                                        adaptive_thresh_win_size_max=win))
+            det = self._tracking[key] = (self._map_codes(det) if self.track_map_ids_only else None) or det
         return det
 
     def detect(self, gray: np.ndarray, detector=None):
-        corners, ids, _ = (detector or self.detector).detectMarkers(gray)
+        detector = detector or self.detector
+        corners, ids, _ = detector.detectMarkers(gray)
         if ids is None:
             return np.zeros((0, 4, 2)), np.zeros(0, dtype=int)
-        return np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2), ids.reshape(-1).astype(int)
+        ids = ids.reshape(-1)
+        table = self._id_tables.get(id(detector))
+        if table is not None:  # a map-codes-only detector (_map_codes): code index -> the map's id
+            ids = table[ids]
+        return np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2), ids.astype(int)
 
     def estimate(self, image: np.ndarray, t_s: float, tilt_rad: tuple | None = None) -> VisionPose | None:
         """Pose of the vehicle at the frame's capture time, or None (see ``stats.reasons``).
@@ -262,11 +295,12 @@ class PoseEstimator:
         tracking = self._tracking_detector() if fresh else None
         if tracking is not None:
             corners_px, ids = self.detect(gray, tracking)
-            if sum(self.map.index(i) is not None for i in ids) >= max(2, self.last.n_markers // 2):
+            lookup = self.map.index
+            if sum(lookup(i) is not None for i in ids.tolist()) >= max(2, self.last.n_markers // 2):
                 return self.solve(corners_px, ids, t_s, tilt_rad)
             self.stats.tracking_misses += 1
         corners_px, ids = self.detect(gray)
-        if not any(self.map.index(i) is not None for i in ids):
+        if not any(self.map.index(i) is not None for i in ids.tolist()):
             self._probe_dictionaries(gray, t_s)
         return self.solve(corners_px, ids, t_s, tilt_rad)
 
@@ -328,12 +362,13 @@ class PoseEstimator:
             # While tracking, a map marker can only be near where the last pose puts it: a copy
             # printed elsewhere (and seen alone, so the rule above cannot catch it) is not.
             R = _rodrigues(self._last_cam[0])
-            centre = obj.mean(axis=1) @ R.T + self._last_cam[1].reshape(3)
-            ok_z = centre[:, 2] > 0.05
-            pred = centre[:, :2] / np.where(ok_z, centre[:, 2], 1.0)[:, None]
+            centre = self._centres_m[idx[keep]] @ R.T + self._last_cam[1].reshape(3)
+            cz = centre[:, 2]
+            ok_z = cz > 0.05
+            off = 0.25 * img.sum(axis=1) - centre[:, :2] / np.where(ok_z, cz, 1.0)[:, None]
             reach_m = self.cfg.max_speed_mps * (t_s - self.last.t_s) + self.cfg.jump_margin_m
-            gate = reach_m / np.maximum(centre[:, 2], 0.05) + 0.02
-            near = ok_z & (np.linalg.norm(img.mean(axis=1) - pred, axis=1) <= gate)
+            gate = reach_m / np.maximum(cz, 0.05) + 0.02
+            near = ok_z & ((off * off).sum(axis=1) <= gate * gate)
             if not near.all():
                 self.stats.gated += int((~near).sum())
                 for k in orig[~near]:
@@ -346,9 +381,9 @@ class PoseEstimator:
         # misdetection, a corner pulled by blur at the image's edge) goes and the rest is solved
         # again, while at least two remain: one bad marker pulls the first solution, so the
         # worst is removed one at a time.
-        sq = None
+        sq = pc = None
         while sol is not None:
-            sq = self._sq_residual_px(obj, img, sol[0], sol[1])  # (M, 4) squared, per corner
+            sq, pc = self._sq_residual_px(obj, img, sol[3], sol[1])  # (M, 4) squared, per corner
             if len(obj) <= 2:
                 break
             per = sq.mean(axis=1)
@@ -367,8 +402,8 @@ class PoseEstimator:
                                 "(mirrored, first id, spacing)", f"{len(obj)} of {n_seen} agree")
         if sol is None:
             return self._reject("rejected_reprojection", "no consistent solution")
-        rvec, tvec, known = sol
-        err_px = float(np.sqrt(sq.mean()))
+        rvec, tvec, known, R_cm = sol
+        err_px = math.sqrt(float(sq.sum()) / sq.size)
         if not err_px <= self.cfg.max_reprojection_px:
             return self._reject("rejected_reprojection", "reprojection error above vision.max_reprojection_px",
                                 f"{err_px:.2f} px")
@@ -378,7 +413,7 @@ class PoseEstimator:
         if not tracking and len(obj) < self.cfg.min_markers_acquire:
             return self._reject("rejected_acquire", f"acquiring needs {self.cfg.min_markers_acquire} markers",
                                 f"{len(obj)} seen")
-        pose = self._vehicle_pose(rvec, tvec, t_s, len(obj), tuple(int(i) for i in used_ids), err_px, known, obj, img)
+        pose = self._vehicle_pose(R_cm, tvec, t_s, len(obj), tuple(used_ids.tolist()), err_px, known, pc, img)
         if tilt_rad is not None and not known:
             # PX4's attitude is good to a degree; a PnP that fits wrong markers bends the vehicle.
             r, p, _ = pose.rpy_ned_rad
@@ -393,11 +428,11 @@ class PoseEstimator:
                     # can accelerate: one noisy pose accepted (9 cm off with the markers under the
                     # vehicle occluded) makes the velocity wrong, and the true poses after it then
                     # all looked a jump, 0.3 s of them, the observer coasting on that noisy pose.
-                    jump = float(min(np.linalg.norm(pose.pos_map_m - (self.last.pos_map_m + self._last_vel * dt)),
-                                     np.linalg.norm(pose.pos_map_m - self.last.pos_map_m)))
+                    d_last = pose.pos_map_m - self.last.pos_map_m
+                    jump = min(math.hypot(*(d_last - self._last_vel * dt).tolist()), math.hypot(*d_last.tolist()))
                     limit = 0.5 * self.cfg.max_accel_mps2 * dt * dt + self.cfg.jump_margin_m
                 else:
-                    jump = float(np.linalg.norm(pose.pos_map_m - self.last.pos_map_m))
+                    jump = math.hypot(*(pose.pos_map_m - self.last.pos_map_m).tolist())
                     limit = self.cfg.max_speed_mps * dt + self.cfg.jump_margin_m
                 if jump > limit:
                     return self._reject("rejected_jump", "jump beyond what the vehicle can fly",
@@ -456,9 +491,10 @@ class PoseEstimator:
         if use_tilt:
             rvec, tvec = self._known_tilt(o, i.reshape(-1, 2), rvec, tvec, tilt_rad)
         # Points behind the camera: the mirror solution.
-        if np.any((o @ _rodrigues(rvec).T + tvec.reshape(3))[:, 2] <= 0):
+        R = _rodrigues(rvec)
+        if (o @ R[2] + float(tvec.flat[2])).min() <= 0:
             return None
-        return rvec.reshape(3, 1), tvec.reshape(3, 1), use_tilt
+        return rvec.reshape(3, 1), tvec.reshape(3, 1), use_tilt, R
 
     @staticmethod
     def _square_local(corners_map, loc):
@@ -481,7 +517,9 @@ class PoseEstimator:
         return cv2.Rodrigues(R_cam_map)[0], t_cam.reshape(3, 1)
 
     def _body_from_camera(self, rvec, tvec):
-        R_cm = _rodrigues(rvec)
+        return self._body_from_R(_rodrigues(rvec), tvec)
+
+    def _body_from_R(self, R_cm, tvec):
         R_mc = R_cm.T
         C = -R_mc @ np.asarray(tvec).reshape(3)
         R_mb = R_mc @ self.ext.R_body_cam.T
@@ -528,21 +566,19 @@ class PoseEstimator:
                 break
         return self._camera_from_body(x[0], x[1:], tilt_rad)
 
-    def _reproject(self, obj, rvec, tvec):
-        pc = obj.reshape(-1, 3) @ _rodrigues(rvec).T + np.asarray(tvec).reshape(3)
-        return pc[:, :2] / pc[:, 2:3]
-
-    def _sq_residual_px(self, obj, img, rvec, tvec) -> np.ndarray:
-        d = (self._reproject(obj, rvec, tvec) - img.reshape(-1, 2)) * self.cam.K[0, 0]
-        return np.sum(d * d, axis=1).reshape(-1, 4)
+    def _sq_residual_px(self, obj, img, R_cm, tvec):
+        """(M, 4) squared reprojection errors in pixels, and the (M*4, 3) points in the camera."""
+        pc = obj.reshape(-1, 3) @ R_cm.T + tvec.reshape(3)
+        d = (pc[:, :2] / pc[:, 2:3] - img.reshape(-1, 2)) * self.cam.K[0, 0]
+        return (d * d).sum(axis=1).reshape(-1, 4), pc
 
 
-    def _vehicle_pose(self, rvec, tvec, t_s, n, ids, err_px, known, obj, img) -> VisionPose:
-        R_mb, p_map = self._body_from_camera(rvec, tvec)
-        std = self._position_std(obj, img, rvec, tvec, err_px, known, R_mb)
+    def _vehicle_pose(self, R_cm, tvec, t_s, n, ids, err_px, known, pc, img) -> VisionPose:
+        R_mb, p_map = self._body_from_R(R_cm, tvec)
+        std = self._position_std(pc, img, R_cm, err_px, known, R_mb)
         return VisionPose(t_s, p_map, R_mb, ENU_NED @ p_map, ENU_NED @ R_mb, n, ids, err_px, std, known)
 
-    def _position_std(self, obj, img, rvec, tvec, err_px, known, R_mb) -> np.ndarray:
+    def _position_std(self, pc, img, R, err_px, known, R_mb) -> np.ndarray:
         """1-sigma of the body origin in NED, from two corner error sources:
 
         * independent noise per corner coordinate: the residual's RMS corrected for the
@@ -559,43 +595,49 @@ class PoseEstimator:
         lever arm turns with w) and to NED. The two figures were fitted against truth on rendered
         frames (one marker at 0.6-2 m, clean and noisy) and on OpenCV's four tutorial photos (each
         marker against OpenCV's board pose); tests/test_vision_faults.py holds both."""
-        R = _rodrigues(rvec)
-        X = obj.reshape(-1, 3)
-        C = -R.T @ np.asarray(tvec).reshape(3)
-        d = X - C
-        pc = d @ R.T
-        z = pc[:, 2]
-        n = len(X)
-        Jp = np.zeros((n, 2, 3))
-        Jp[:, 0, 0] = Jp[:, 1, 1] = 1.0 / z
-        Jp[:, 0, 2] = -pc[:, 0] / z ** 2
-        Jp[:, 1, 2] = -pc[:, 1] / z ** 2
-        skew = np.zeros((n, 3, 3))
-        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
-        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = d[:, 2], -d[:, 1], d[:, 0]
-        J = np.concatenate([Jp @ (R @ skew), Jp @ (-R)], axis=2).reshape(-1, 6)
+        # The Jacobian in the camera's axes: with X_cam = R exp(-[w]x) (X - C), d X_cam / dw =
+        # [X_cam]x R and d X_cam / dC = -R, so J = A diag(R, R) with A the image Jacobian of the
+        # points in the camera (u = x/z, v = y/z). diag(R, R) is orthogonal: the covariance is
+        # worked out with A and turned into the map's axes at the end (G diag(R, R)^T).
+        n = len(pc)
+        iz = 1.0 / pc[:, 2]
+        uv = pc[:, :2] * iz[:, None]
+        u, v = uv[:, 0], uv[:, 1]
+        A = np.empty((n, 2, 6))
+        A[:, 0, 0] = A[:, 1, 1] = u * v
+        A[:, 1, 1] *= -1.0
+        A[:, 0, 1] = -1.0 - u * u
+        A[:, 1, 0] = 1.0 + v * v
+        A[:, 0, 2] = v
+        A[:, 1, 2] = -u
+        A[:, 0, 3] = A[:, 1, 4] = -iz
+        A[:, 0, 4] = A[:, 1, 3] = 0.0
+        A[:, 0, 5] = u * iz
+        A[:, 1, 5] = v * iz
         f = self.cam.K[0, 0]
         n_mk = n // 4
         # Shrink directions: from each marker's centre in the image to its corners, one pixel
         # (/ f) each, over the marker's 8 residuals.
         im = img.reshape(n_mk, 4, 2)
-        u = im - 0.25 * im.sum(axis=1, keepdims=True)
-        u = (u / np.maximum(np.sqrt((u * u).sum(axis=2, keepdims=True)), 1e-12)).reshape(n_mk, 8)
+        sh = im - 0.25 * im.sum(axis=1, keepdims=True)
+        sh = (sh / np.maximum(np.sqrt((sh * sh).sum(axis=2, keepdims=True)), 1e-12)).reshape(n_mk, 8)
         # The residual's independent part: the shrink it shows is the other term's, not noise.
-        res = ((pc[:, :2] / z[:, None]).reshape(n_mk, 8) - im.reshape(n_mk, 8)) * f
-        res -= (0.25 * (res * u).sum(axis=1))[:, None] * u
+        res = (uv.reshape(n_mk, 8) - im.reshape(n_mk, 8)) * f
+        res -= (0.25 * (res * sh).sum(axis=1))[:, None] * sh
         dof = 2 * n - (4 if known else 6) - n_mk
         rms = math.sqrt(float((res * res).sum()) / dof) if dof > 0 else 0.0
         sigma = max(rms, self.cfg.corner_noise_px) / f
+        A = A.reshape(-1, 6)
         try:
-            Ji = np.linalg.inv(J.T @ J)
+            Ai = np.linalg.inv(A.T @ A)
         except np.linalg.LinAlgError:
             return np.full(3, np.inf)
-        JB = (J.reshape(n_mk, 8, 6) * u[:, :, None]).sum(axis=1)  # (markers, 6): J^T B
-        AB = Ji @ JB.T * (self.cfg.marker_shrink_px_320 * self.cam.width / 320.0 / f)
-        cov = sigma ** 2 * Ji + AB @ AB.T
+        AB = Ai @ (sh.reshape(-1, 1) * A).reshape(n_mk, 8, 6).sum(axis=1).T * (
+            self.cfg.marker_shrink_px_320 * self.cam.width / 320.0 / f)
+        cov = sigma * sigma * Ai + AB @ AB.T
         a = R_mb @ self.ext.t_body_m  # body origin = C - a; a turns with w
         G = np.array([[0.0, -a[2], a[1], 1.0, 0.0, 0.0], [a[2], 0.0, -a[0], 0.0, 1.0, 0.0],
                       [-a[1], a[0], 0.0, 0.0, 0.0, 1.0]])[[1, 0, 2]]  # map -> NED: x, y swapped, z negated
         G[2] = -G[2]
-        return np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", G, cov, G), 0.0))
+        G = np.hstack([G[:, :3] @ R.T, G[:, 3:] @ R.T])  # the map's parameters -> the camera's
+        return np.sqrt(np.maximum(((G @ cov) * G).sum(axis=1), 0.0))
