@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .control.controller import PidController, PositionController, StsmcController
+from .control.adaptation import Ceilings
 from .control.decoupling import ThrustLimits
 from .control.gains import (
     ObserverGains, StsmcGains, levant_observer_gains, smoothing_width_m, super_twisting_gains,
@@ -63,6 +64,11 @@ class ControlConfig:
     # square root's infinite slope at 0 is what kept a 1.8 Hz line on the SIH loop with a perfect
     # estimate (docs/control-lag.md, "The boundary layer"); 0: the plain STA.
     sta_boundary_m_s: tuple = (0.1, 0.1, 0.0)
+    # Ceilings per axis for the observer's L and the STA's C while the pose is clean and the
+    # observer falls behind (control/adaptation.py): gusts on a motion-capture pose. Equal to L
+    # and C (or null): fixed gains. Never above L, C on a pose as noisy as PX4's EKF2.
+    adaptive_rate_bound_max_mps3: tuple | None = (8.0, 8.0, 2.0)
+    adaptive_sta_rate_bound_max_mps3: tuple | None = (1.0, 1.0, 2.0)
     gains: dict = field(default_factory=dict)  # explicit overrides, each (x, y, z)
     limits: LimitsConfig = LimitsConfig()
     pid: PidGains = PidGains()
@@ -221,10 +227,20 @@ def parse_control(f: Fields) -> ControlConfig:
         inner_loop_lead_s=f.vector3("inner_loop_lead_s", d.inner_loop_lead_s, 0, 1),
         sta_linear_beta=f.vector3("sta_linear_beta", d.sta_linear_beta, 0, 100),
         sta_boundary_m_s=f.vector3("sta_boundary_m_s", d.sta_boundary_m_s, 0, 10),
+        adaptive_rate_bound_max_mps3=_optional_vector3(f, "adaptive_rate_bound_max_mps3", d.adaptive_rate_bound_max_mps3),
+        adaptive_sta_rate_bound_max_mps3=_optional_vector3(f, "adaptive_sta_rate_bound_max_mps3",
+                                                           d.adaptive_sta_rate_bound_max_mps3),
         gains=gains, limits=lim, pid=pid,
     )
     f.done()
     return cfg
+
+
+def _optional_vector3(f, key: str, default):
+    """A per-axis bound that null switches off."""
+    if f.has(key) and f.raw(key) is None:
+        return None
+    return f.vector3(key, default, 0, 1000, lo_open=True) if default is not None or f.has(key) else None
 
 
 def load_config(path: str | Path | None) -> Config:
@@ -244,7 +260,8 @@ def paper_design(cfg: ControlConfig) -> ControlConfig:
     """The paper's own law: C = L, no lead, no linear terms, no boundary layer (its simulation has no
     inner-loop lag)."""
     return replace(cfg, sta_rate_bound_mps3=None, inner_loop_lead_s=(0.0, 0.0, 0.0), sta_linear_beta=(0.0, 0.0, 0.0),
-                   sta_boundary_m_s=(0.0, 0.0, 0.0))
+                   sta_boundary_m_s=(0.0, 0.0, 0.0), adaptive_rate_bound_max_mps3=None,
+                   adaptive_sta_rate_bound_max_mps3=None)
 
 
 def with_overrides(cfg: ControlConfig, **kw) -> ControlConfig:
@@ -273,6 +290,21 @@ def stsmc_gains(cfg: ControlConfig, n: int = 1) -> StsmcGains:
                            cfg.inner_loop_lead_s, cfg.sta_linear_beta, n=n)
 
 
+def adaptation_ceilings(cfg: ControlConfig, n: int = 1):
+    """control/adaptation.py's ceilings, or None: no ceiling given, or gains set explicitly (an
+    explicit k1 or lambda means those gains, not a range)."""
+    if cfg.adaptive_rate_bound_max_mps3 is None and cfg.adaptive_sta_rate_bound_max_mps3 is None:
+        return None
+    if any(k in cfg.gains for k in ("lambda1", "lambda2", "lambda3", "k1", "k2")):
+        return None
+    L = np.asarray(cfg.disturbance_rate_bound_mps3, float)
+    C = L if cfg.sta_rate_bound_mps3 is None else np.asarray(cfg.sta_rate_bound_mps3, float)
+    L_max = L if cfg.adaptive_rate_bound_max_mps3 is None else cfg.adaptive_rate_bound_max_mps3
+    C_max = C if cfg.adaptive_sta_rate_bound_max_mps3 is None else cfg.adaptive_sta_rate_bound_max_mps3
+    c = Ceilings.make(L, L_max, C, C_max, n)
+    return c if c.active else None
+
+
 def thrust_limits(cfg: ControlConfig, n: int = 1, hover_thrust: float | np.ndarray | None = None) -> ThrustLimits:
     lim = cfg.limits
     return ThrustLimits.make(math.radians(lim.tilt_max_deg), lim.thr_min, lim.thr_max, lim.thr_xy_margin,
@@ -285,7 +317,9 @@ def build_controller(cfg: ControlConfig, n: int = 1, name: str | None = None,
     name = name or cfg.controller
     obs, lim = observer_gains(cfg, n), thrust_limits(cfg, n, hover_thrust)
     if name == "stsmc":
-        return StsmcController(obs, stsmc_gains(cfg, n), lim)
+        ctrl = StsmcController(obs, stsmc_gains(cfg, n), lim)
+        ctrl.ceilings = adaptation_ceilings(cfg, n)
+        return ctrl
     if name == "pid":
         return PidController(obs, cfg.pid, lim)
     raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")

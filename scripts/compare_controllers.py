@@ -47,17 +47,32 @@ SKIP_S = 3.0  # the climb's first seconds are a transient
 # table means the same thing whatever the shipped defaults are.
 GAIN_SETS = {
     # the paper's design at L = 2: k1 = 1.5 sqrt(L), k2 = 1.1 L, no lead, no linear terms (the defaults before issue 12)
-    "L2": {"k1": [2.1213203, 2.1213203, 2.1213203], "k2": [2.2, 2.2, 2.2], "lead": [0.0, 0.0, 0.0], "beta": [0, 0, 0]},
+    "L2": {"k1": [2.1213203, 2.1213203, 2.1213203], "k2": [2.2, 2.2, 2.2], "lead": [0.0, 0.0, 0.0], "beta": [0, 0, 0],
+           "boundary_m_s": [0, 0, 0]},
     # docs/control-lag.md's first design (C = 0.27 on x, y, from the describing function without a lead)
-    "C0.27": {"k1": [0.78, 0.78, 2.12], "k2": [0.30, 0.30, 2.2], "lead": [0.0, 0.0, 0.0], "beta": [0, 0, 0]},
+    "C0.27": {"k1": [0.78, 0.78, 2.12], "k2": [0.30, 0.30, 2.2], "lead": [0.0, 0.0, 0.0], "beta": [0, 0, 0],
+              "boundary_m_s": [0, 0, 0]},
     # the shipped law's parts one at a time: the lead alone at L2's gains; C = 0.5 with the lead
     "L2-lead": {"k1": [2.1213203, 2.1213203, 2.1213203], "k2": [2.2, 2.2, 2.2], "lead": [0.15, 0.15, 0.0],
-                "beta": [0, 0, 0]},
-    "C0.5-lead": {"k1": [1.06, 1.06, 2.12], "k2": [0.55, 0.55, 2.2], "lead": [0.15, 0.15, 0.0], "beta": [0, 0, 0]},
-    "shipped": None,  # no --config: whatever control/gains.py and config.py ship (C 0.5, lead 0.15 s, beta 2 on x, y)
+                "beta": [0, 0, 0], "boundary_m_s": [0, 0, 0]},
+    "C0.5-lead": {"k1": [1.06, 1.06, 2.12], "k2": [0.55, 0.55, 2.2], "lead": [0.15, 0.15, 0.0], "beta": [0, 0, 0],
+                  "boundary_m_s": [0, 0, 0]},
+    # the law of the previous step: C 0.5, lead, beta 2, no boundary layer, fixed L and C (explicit k1, k2)
+    "C0.5-lead-beta": {"k1": [1.06, 1.06, 2.12], "k2": [0.55, 0.55, 2.2], "lead": [0.15, 0.15, 0.0],
+                       "beta": [2, 2, 0], "boundary_m_s": [0, 0, 0]},
+    # the shipped law with fixed L and C (no adaptation): what the boundary layer alone does
+    "shipped-fixed": {"adaptL": None, "adaptC": None},
+    # the shipped law with lower gains: the dirty case's tilt against the tracking and the paper's disturbance
+    "C0.25": {"C": [0.25, 0.25, 2.0]},
+    "C0.25-c1": {"C": [0.25, 0.25, 2.0], "c1": [1.0, 1.0, 1.5]},
+    "C0.25-L1": {"C": [0.25, 0.25, 2.0], "L": [1.0, 1.0, 2.0]},
+    "L1": {"L": [1.0, 1.0, 2.0]},
+    "shipped": None,  # no --config: whatever config.py ships (C 0.5, lead 0.15 s, beta 2, layer 0.1 m/s on x, y, L adapted 2-8)
 }
 # set keys outside control.gains
-CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3", "c1": "c1", "beta": "sta_linear_beta"}
+CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3", "c1": "c1", "beta": "sta_linear_beta",
+                "C": "sta_rate_bound_mps3", "adaptL": "adaptive_rate_bound_max_mps3",
+                "adaptC": "adaptive_sta_rate_bound_max_mps3"}
 WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=(1.0, 1.0, 0.5))  # issue 12's per-axis std
 CASES = {
     # name: (scenario, pose, CLI flags)
@@ -90,10 +105,10 @@ def fly_one(case: str, controller: str, gains: str | None, seed: int, out: Path,
         cfg_path = out / f"gains-{gains}.yaml"
         if not cfg_path.exists():
             g = GAIN_SETS[gains]
-            cfg_path.write_text("control:\n" + "".join(f"  {CONTROL_KEYS[k]}: {v}\n" for k, v in g.items()
-                                                       if k in CONTROL_KEYS)
-                                + "  gains:\n" + "".join(f"    {k}: {v}\n" for k, v in g.items()
-                                                          if k not in CONTROL_KEYS))
+            cfg_path.write_text("control:\n" + "".join(f"  {CONTROL_KEYS[k]}: {'null' if v is None else v}\n"
+                                                       for k, v in g.items() if k in CONTROL_KEYS)
+                                + ("  gains:\n" if any(k not in CONTROL_KEYS for k in g) else "")
+                                + "".join(f"    {k}: {v}\n" for k, v in g.items() if k not in CONTROL_KEYS))
     cfg = load_config(cfg_path)
     cfg = replace(cfg, node=replace(cfg.node, pose=pose))
     if not failsafe:  # the gains as they are, not as the node's oscillation failsafe backs them off

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..config import ControlConfig, NodeConfig, build_controller, observer_gains, stsmc_gains
 from ..control import flight_core as FC
+from ..control.adaptation import Ceilings
 from ..control import hover_thrust as HTE
 from ..control.controller import Reference, StsmcController
 from ..control.gains import ObserverGains, StsmcGains, levant_observer_gains, super_twisting_gains
@@ -134,7 +135,13 @@ def _controller(cfg: ControlConfig, name: str, fs: FlightSet, hover_believed: np
             k1d, k2d = np.where(C_given, k1d, sg.k1), np.where(C_given, k2d, sg.k2)
         sg = StsmcGains.make(pick("c1", sg.c1), pick("k1", k1d), pick("k2", k2d), sg.boundary_m_s, sg.w_max_mps2,
                              sg.injection, pick_xy("lead_s", sg.lead_s), pick_xy("beta", sg.beta), n=n)
-        return StsmcController(og, sg, ctrl.limits)
+        new = StsmcController(og, sg, ctrl.limits)
+        if ctrl.ceilings is not None:  # the same ceilings over the drawn L and C
+            L_max = cfg.adaptive_rate_bound_max_mps3 or cfg.disturbance_rate_bound_mps3
+            C_max = cfg.adaptive_sta_rate_bound_max_mps3 or base_C[0]
+            c = Ceilings.make(L3, L_max, C3, C_max, n)
+            new.ceilings = c if c.active else None
+        return new
     return type(ctrl)(og, ctrl.gains, ctrl.limits)
 
 

@@ -106,6 +106,7 @@ class _Controller:
         # thrust written into limits.hover_thrust reaches the next step.
         self._obs_gains, self._limits = observer_gains.record(), limits.record()
         self._gains = gains.record()
+        self.ceilings = None  # control/adaptation.py's, set by config.build_controller
 
     def init_state(self, pos_meas_m, vel_mps=None):
         obs = ObserverState.at(_c(pos_meas_m, (self.n, 3)), None if vel_mps is None else _c(vel_mps, (self.n, 3)))

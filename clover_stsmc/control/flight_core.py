@@ -40,6 +40,7 @@ import numpy as np
 
 from .._jit import njit
 from ..geometry import thrust_acceleration
+from . import adaptation as ADAPT
 from . import hover_thrust as HTE
 from .controller import ControlOutput, Reference
 from .gains import ObserverGains
@@ -92,7 +93,15 @@ class Core:
     applied_mps2: np.ndarray  # (H, N, 3) acceleration applied from then on
     ring: np.ndarray  # (2,) int: newest slot, entries used
     resyncs: np.ndarray  # (N,) int
+    gate_innov_m: np.ndarray  # (N, 3) the last measurement minus its prediction
     law: object  # the controller's own state (its observer field is replaced every tick)
+    # The observer's L raised on a clean pose whose disturbance moves fast (control/adaptation.py):
+    # its state (None: the controller has no ceilings above its gains), the controller whose gain
+    # blocks it last wrote and their unadapted values.
+    adapt: object = None
+    adapt_ctrl: object = None
+    adapt_base: tuple = ()
+    adapt_ceilings: object = None
 
     @property
     def n(self) -> int:
@@ -122,7 +131,40 @@ def start(ctrl, t_s, pos_ned_m, meas_period_s: float = 0.05) -> Core:
     return Core(t, p.copy(), prior, t.copy(), np.full(n, float(meas_period_s)), np.zeros((n, 3)),
                 np.zeros(n, dtype=np.bool_), ctrl.limits.hover_thrust.copy(), np.full(n, np.nan), np.zeros(HISTORY),
                 np.zeros((HISTORY, n, 3)), np.zeros(2, dtype=np.int64), np.zeros(n, dtype=np.int64),
-                ctrl.init_state(p))
+                np.zeros((n, 3)), ctrl.init_state(p),
+                ADAPT.State.zeros(n) if _ceilings(ctrl) is not None else None, None, (), _ceilings(ctrl))
+
+
+def _ceilings(ctrl):
+    c = getattr(ctrl, "ceilings", None)
+    return c if c is not None and c.active else None
+
+
+def _adapt_gains(core: Core, ctrl) -> None:
+    """Write the adapted L and C into ctrl's gain blocks. A controller the core has not seen (the
+    node's back-off builds a new one from the gains in use) gives the unadapted values anew: its
+    blocks over the scales last applied."""
+    ceil = _ceilings(ctrl)
+    if ceil is None or core.adapt is None or (not core.adapt.changed and core.adapt_ctrl is ctrl):
+        return
+    core.adapt.changed = False
+    L_s, C_s = ADAPT.scales(core.adapt.level, ceil)
+    if core.adapt_ctrl is not ctrl:
+        obs, sta = ctrl._obs_gains, ctrl._gains
+        if core.adapt_ctrl is None:
+            core.adapt_base = (obs.copy(), sta.copy())
+        else:
+            L0, C0 = core.adapt_base[2], core.adapt_base[3]
+            base_o, base_s = obs.copy(), sta.copy()
+            base_o[0] /= np.cbrt(L0)
+            base_o[1] /= np.cbrt(L0) ** 2
+            base_o[2] /= L0
+            base_s[1] /= np.sqrt(C0)
+            base_s[2] /= C0
+            core.adapt_base = (base_o, base_s)
+        core.adapt_ctrl = ctrl
+    ADAPT.apply(ctrl._obs_gains, ctrl._gains, core.adapt_base[0], core.adapt_base[1], L_s, C_s)
+    core.adapt_base = (core.adapt_base[0], core.adapt_base[1], L_s, C_s)
 
 
 def take_off_from(core: Core, ctrl) -> Core:
@@ -248,10 +290,13 @@ def estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, max_cor
 
 @njit(_nrt=False)
 def _commit_row(i, t, pos, t_a, meas, prior, times, acc, head, count, gains, last_t, period, frozen, resync_m,
-                est, u):
-    """Vehicle i's measurement pos captured at t: gate, then correct or restart. Returns True on a resync."""
+                est, u, gate_innov):
+    """Vehicle i's measurement pos captured at t: gate, then correct or restart. Returns True on a resync.
+    gate_innov[i] gets the measurement minus its prediction."""
     max_corr = 2.0 * period[i]
     estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, max_corr, False, False, meas, est, u)
+    for j in range(3):
+        gate_innov[i, j] = pos[i, j] - est[0, j]
     innov = math.sqrt((pos[i, 0] - est[0, 0]) ** 2 + (pos[i, 1] - est[0, 1]) ** 2 + (pos[i, 2] - est[0, 2]) ** 2)
     resync = innov > resync_m and not frozen
     if resync:
@@ -274,7 +319,7 @@ def _commit_row(i, t, pos, t_a, meas, prior, times, acc, head, count, gains, las
 
 
 @njit
-def _measure(t_s, pos, valid, frozen, resync_m, anchor, ring, gains, stream, smooth, resyncs):
+def _measure(t_s, pos, valid, frozen, resync_m, anchor, ring, gains, stream, smooth, resyncs, gate_innov, committed):
     last_t, period = stream
     dist_lp, dist_set = smooth
     t_a, meas, prior = anchor
@@ -287,8 +332,10 @@ def _measure(t_s, pos, valid, frozen, resync_m, anchor, ring, gains, stream, smo
             continue
         if t > t_a[i]:
             if _commit_row(i, t, pos, t_a, meas, prior, times, acc, head, count, gains, last_t, period, frozen[i],
-                           resync_m, est, u):
+                           resync_m, est, u, gate_innov):
                 resyncs[i] += 1
+            else:
+                committed[i] = True
             k = HTE.smoothing_gain(min(MAX_MEAS_PERIOD_S, t - last_t[i]), HTE.DIST_SMOOTH_TAU_S)
             for j in range(3):
                 d = prior[2, i, j]
@@ -377,10 +424,14 @@ def measure(core: Core, gains: ObserverGains, t_s, pos_ned_m, valid, frozen, p: 
     """Commit at most one measurement per vehicle: capture times (N,), positions (N, 3), valid (N,)
     bool; a stamp not newer than the vehicle's last is ignored."""
     n = core.n
+    committed = np.zeros(n, dtype=np.bool_)
     _measure(_vec(t_s, n, np.float64), np.ascontiguousarray(pos_ned_m, dtype=float),
              _vec(valid, n, np.bool_), _vec(frozen, n, np.bool_),
              p.resync_m, _anchor(core), _ring(core), gains.record(), (core.last_meas_t_s, core.meas_period_s),
-             (core.dist_lp_mps2, core.dist_lp_set), core.resyncs)
+             (core.dist_lp_mps2, core.dist_lp_set), core.resyncs, core.gate_innov_m, committed)
+    if core.adapt is not None and committed.any():
+        ADAPT.step(core.adapt, core.gate_innov_m, core.prior[2], committed, _vec(t_s, n, np.float64),
+                   ~_vec(frozen, n, np.bool_), core.adapt_ceilings)
     return core
 
 
@@ -388,6 +439,7 @@ def control(core: Core, ctrl, now_s: float, ref: Reference, yaw_rad, gating: Gat
             dt_s: float, p: Params) -> tuple[Core, Output]:
     """The setpoint for now; the acceleration it applies goes into the core's history."""
     n = core.n
+    _adapt_gains(core, ctrl)
     frozen = _vec(gating.frozen, n, np.bool_)
     est = np.empty((3, n, 3))
     innov = np.empty((n, 3))

@@ -511,7 +511,9 @@ class Node:
             if stsmc:
                 g = self.ctrl.gains
                 new = backed_off(g, BACK_OFF_SCALE)
+                ceilings = self.ctrl.ceilings
                 self.ctrl = StsmcController(self.ctrl.observer_gains, new, self.ctrl.limits)
+                self.ctrl.ceilings = ceilings
                 self.backoffs += 1
                 self._rms_backed_off = rms_rad
                 what = (f"backing the super-twisting gains off: k1 {_axes(g.k1)} -> {_axes(new.k1)}, "

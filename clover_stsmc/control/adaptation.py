@@ -1,0 +1,134 @@
+"""Raising the observer's L (and the STA's C) while the pose is clean and the disturbance moves fast.
+
+Why: one fixed L cannot serve both worlds the node flies in. On an estimate as noisy as PX4's EKF2
+(white ~8 mm in the innovations, a wandering slow error) L is what transmits the noise into the
+tilt (L 4: tilt p95 14.6 deg against 10.4 at L 2, docs/control-lag.md); on a clean pose (motion
+capture, a simulator's truth) in gusty wind, L 2 leaves the disturbance estimate behind (13 cm RMS
+on issue 12's wind helix, 4.9 cm at L 8 with C 1); and on a clean pose in calm air L 8 is worse
+than L 2 (tilt 2.6 -> 6.4 deg on the clean helix: the observer's own discrete chattering).
+
+L is by definition a bound on the disturbance's rate (gains.py). So it is measured, where it can be:
+
+* the pose is clean when the innovations' white part, sqrt(E[(e_k - e_{k-1})^2] / 2) over
+  WHITE_TAU_S, is under WHITE_CLEAN_M (PX4's EKF2 publishes 7-8 mm of it, a simulator's truth
+  1-2.5 mm); on a noisy pose nothing is measured and L stays the configured one;
+* on a clean pose the disturbance estimate's rate (low-passed over RATE_TAU_S) is peak-held with a
+  decay over FALL_S, and L is RATE_MARGIN times it, between the configured L and its ceiling
+  (a calm helix's drag turns at ~0.25 m/s^3: L stays 2; gusts of 1 m/s std: 1-3 m/s^3).
+
+Like Shtessel, Taleb and Plestan's adaptive super-twisting (Automatica 48(5), 2012) the gains rise
+fast and fall slowly; unlike it the variable is the quantity L bounds, so there is no threshold on
+the sliding variable to choose against the noise. The STA's C follows at the same fraction of its
+own ceiling. Per vehicle and axis; pure: state in, state out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+WHITE_CLEAN_M = 3.5e-3  # innovation white part below which the pose counts as clean
+WHITE_TAU_S = 2.0  # its averaging time
+WHITE_START_M = 10e-3  # where it starts: noisy (the EKF2 figure) until the innovations show otherwise
+RATE_TAU_S = 0.5  # the disturbance estimate's rate, low-passed over this
+RATE_MARGIN = 3.5  # L wanted = this x the rate seen (Levant's L bounds the rate; the estimate lags it)
+FALL_S = 10.0  # the rate held decays over this: a gust's L stays for the next one
+
+
+@dataclass(frozen=True)
+class Ceilings:
+    """Per vehicle and axis (N, 3): the configured L and how far L and C may rise over the
+    configured ones (ratios >= 1; 1 on an axis: no adaptation there)."""
+
+    L_base: np.ndarray
+    L_ratio: np.ndarray
+    C_ratio: np.ndarray
+
+    @staticmethod
+    def make(L_base, L_max, C_base, C_max, n: int = 1) -> "Ceilings":
+        def ratio(hi, lo):
+            r = np.asarray(hi, float) / np.asarray(lo, float)
+            return np.ascontiguousarray(np.broadcast_to(np.maximum(r, 1.0), (n, 3)))
+        L = np.ascontiguousarray(np.broadcast_to(np.asarray(L_base, float), (n, 3)))
+        return Ceilings(L, ratio(L_max, L_base), ratio(C_max, C_base))
+
+    @property
+    def active(self) -> bool:
+        return bool(np.any(self.L_ratio > 1.0) or np.any(self.C_ratio > 1.0))
+
+
+@dataclass
+class State:
+    """Per vehicle and axis (N, 3)."""
+
+    prev_innov_m: np.ndarray
+    white_var_m2: np.ndarray
+    prev_dist_mps2: np.ndarray
+    rate_lp_mps3: np.ndarray  # the disturbance estimate's rate, low-passed
+    rate_held_mps3: np.ndarray  # its magnitude, peak-held with a slow decay
+    level: np.ndarray  # log(L / L_base) / log(L_max / L_base), in [0, 1]
+    last_t_s: np.ndarray  # (N,) time of the last committed measurement (nan: none yet)
+    changed: bool = True  # the level moved since the gains were last written (the caller clears it)
+
+    @staticmethod
+    def zeros(n: int) -> "State":
+        z = np.zeros((n, 3))
+        # Pessimistic start: noisy until the innovations have shown otherwise.
+        return State(z.copy(), np.full((n, 3), WHITE_START_M ** 2), z.copy(), z.copy(), z.copy(), z.copy(), np.full(n, np.nan))
+
+
+def step(st: State, innov_m, dist_mps2, committed, t_s, flying, ceilings: Ceilings) -> State:
+    """Fold the measurements committed now (innovations (N, 3), the disturbance estimate after them
+    (N, 3), committed (N,) bool, capture times (N,), flying (N,) bool: on the ground nothing rises)
+    into the statistics and the level. In place; returns st."""
+    t = np.broadcast_to(np.asarray(t_s, float), committed.shape)
+    first = committed & np.isnan(st.last_t_s)
+    upd = committed & ~first
+    if first.any():
+        st.prev_innov_m[first] = innov_m[first]
+        st.prev_dist_mps2[first] = dist_mps2[first]
+        st.last_t_s[first] = t[first]
+    if not upd.any():
+        return st
+    dt = np.clip(t - np.nan_to_num(st.last_t_s), 1e-3, 0.5)[:, None]
+    u = upd[:, None]
+    d = innov_m - st.prev_innov_m
+    kw = 1.0 - np.exp(-dt / WHITE_TAU_S)
+    st.white_var_m2[:] = np.where(u, st.white_var_m2 + kw * (0.5 * d * d - st.white_var_m2), st.white_var_m2)
+    kr = 1.0 - np.exp(-dt / RATE_TAU_S)
+    rate = (dist_mps2 - st.prev_dist_mps2) / dt
+    st.rate_lp_mps3[:] = np.where(u, st.rate_lp_mps3 + kr * (rate - st.rate_lp_mps3), st.rate_lp_mps3)
+    clean = (st.white_var_m2 < WHITE_CLEAN_M ** 2) & np.asarray(flying, bool)[:, None]
+    seen = np.where(clean, np.abs(st.rate_lp_mps3), 0.0)
+    held = np.maximum(seen, st.rate_held_mps3 * np.exp(-dt / FALL_S))
+    st.rate_held_mps3[:] = np.where(u, held, st.rate_held_mps3)
+    wanted = np.maximum(RATE_MARGIN * st.rate_held_mps3 / ceilings.L_base, 1.0)
+    free = ceilings.L_ratio > 1.0
+    lr = np.log(np.where(free, ceilings.L_ratio, 2.0))
+    level = np.where(u, np.where(free, np.clip(np.log(wanted) / lr, 0.0, 1.0), 0.0), st.level)
+    if np.any(level != st.level):
+        st.level[:] = level
+        st.changed = True
+    st.prev_innov_m[:] = np.where(u, innov_m, st.prev_innov_m)
+    st.prev_dist_mps2[:] = np.where(u, dist_mps2, st.prev_dist_mps2)
+    st.last_t_s[:] = np.where(upd, t, st.last_t_s)
+    return st
+
+
+def scales(level, ceilings: Ceilings) -> tuple[np.ndarray, np.ndarray]:
+    """(L / L_base, C / C_base) per vehicle and axis for the level."""
+    return ceilings.L_ratio ** level, ceilings.C_ratio ** level
+
+
+def apply(obs_block, sta_block, obs_base, sta_base, L_scale, C_scale) -> None:
+    """Write the scaled gains into the controller's blocks (gains.Record: rows lambda1, lambda2,
+    lambda3, ... and c1, k1, k2, ...), in place, from their unadapted values: Levant's gains scale
+    as L^(1/3), L^(2/3), L; the STA's as sqrt(C), C."""
+    obs_block[0] = obs_base[0] * np.cbrt(L_scale)
+    obs_block[1] = obs_base[1] * np.cbrt(L_scale) ** 2
+    obs_block[2] = obs_base[2] * L_scale
+    sta_block[1] = sta_base[1] * np.sqrt(C_scale)
+    sta_block[2] = sta_base[2] * C_scale
+
+
