@@ -90,6 +90,10 @@ class Autopilot:
         # Requests still to answer "try again" (faults offboard_reject, arm_reject): a slow start.
         self.reject_offboard = 0
         self.reject_arm = 0
+        # PX4 flies its own modes on its estimate, not on the truth: a callable giving (position,
+        # velocity) error NED of the estimate it publishes (mavlink_server sets it from its
+        # estimator); None: the truth.
+        self.estimate_error = None
         self.apply_params()
 
     # ----------------------------------------------------------------- parameters
@@ -156,7 +160,16 @@ class Autopilot:
 
     @property
     def pos(self):
-        return self.v.pos_ned_m[0]
+        """Where PX4 believes it is: what its own modes hold, climb to and land from."""
+        if self.estimate_error is None:
+            return self.v.pos_ned_m[0]
+        return self.v.pos_ned_m[0] + self.estimate_error()[0]
+
+    @property
+    def vel(self):
+        if self.estimate_error is None:
+            return self.v.vel_ned_mps[0]
+        return self.v.vel_ned_mps[0] + self.estimate_error()[1]
 
     @property
     def yaw(self) -> float:
@@ -303,9 +316,9 @@ class Autopilot:
         self._fly_to(self._hold_pos.copy(), np.zeros(3), np.zeros(3), self._hold_yaw, t)
 
     def _fly_to(self, pos, vel, acc, yaw, t):
-        """PX4's own position controller (mc_pos_control) on the EKF's estimate (here: the truth)."""
+        """PX4's own position controller (mc_pos_control) on the EKF's estimate (`pos`)."""
         if self._ctrl_state is None:
-            self._ctrl_state = self._ctrl.init_state(self.pos[None], self.v.vel_ned_mps[:1].copy())
+            self._ctrl_state = self._ctrl.init_state(self.pos[None], self.vel[None].copy())
         ref = Reference(pos[None], vel[None], acc[None])
         frozen = np.array([1.0 if self.landed() and pos[2] >= self.pos[2] - 0.05 else 0.0])
         self._ctrl_state, out = self._ctrl.step(self._ctrl_state, self.pos[None].copy(), ref, np.array([yaw]),

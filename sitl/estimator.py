@@ -129,6 +129,13 @@ class Estimator:
     def slow_error_m(self) -> np.ndarray:
         return self._held[0] * self._scale
 
+    def slow_errors(self):
+        """(position, velocity) error of the estimate now without its white part or its delay: what
+        PX4's own controller flies on (its output predictor is current; the white part is the
+        message's)."""
+        s, s_dot = self._held
+        return s * self._scale, s_dot * self._scale
+
     def output(self):
         """(position NED m, velocity NED m/s) as published now: the delayed truth, the slow error and
         a fresh draw of the fast part."""

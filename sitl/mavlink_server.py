@@ -152,6 +152,7 @@ class SitlServer:
         if estimator is not None and not estimator.is_truth:
             from .estimator import Estimator
             self.estimator = Estimator(estimator, self.v.dt_s, seed)
+            self.ap.estimate_error = self.estimator.slow_errors
         self.boot_wall = time.monotonic()
         self.t_s = 0.0
         self.received = 0

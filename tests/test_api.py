@@ -152,10 +152,16 @@ def test_examples_fly_the_sitl(tmp_path, example, expect):
         assert len(corners) == 4
         for (x, y, _), (cx, cy) in zip(corners, ((1, 0), (1, 1), (0, 1), (0, 0))):
             assert math.hypot(x - x0 - cx, y - y0 - cy) < 0.21
-    else:  # landed on marker 91 of the shipped map, at (1, 0)
-        line = [ln for ln in proc.stdout.splitlines() if ln.startswith("landed at")][0]
-        x, y = (float(v.split("=")[1].rstrip(":")) for v in line.split()[2:4])
-        assert math.hypot(x - 1.0, y - 0.0) < 0.2
+    else:  # over marker 91 of the shipped map, at (1, 0), then PX4's AUTO.LAND there
+        def xy(prefix):
+            line = [ln for ln in proc.stdout.splitlines() if ln.startswith(prefix)][0]
+            return [float(v.split("=")[1].rstrip(":")) for v in line.split() if v[:2] in ("x=", "y=")]
+        x, y = xy("over marker")
+        assert math.hypot(x - 1.0, y - 0.0) < 0.2  # the node's navigate_wait: 0.10-0.12 m measured
+        # PX4 lands on its own estimate, which on the dirty default wanders 0.15 m (std, 5 s) while
+        # it descends and sits on the ground: 0.15-0.25 m from the marker measured, read after the disarm.
+        x, y = xy("landed at")
+        assert math.hypot(x - 1.0, y - 0.0) < 0.45
 
 
 def test_example_bad_marker_is_one_line_exit_2():
