@@ -24,9 +24,12 @@ own ceiling. Per vehicle and axis; pure: state in, state out.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .._jit import njit
 
 WHITE_CLEAN_M = 3.5e-3  # innovation white part below which the pose counts as clean
 WHITE_TAU_S = 2.0  # its averaging time
@@ -34,6 +37,8 @@ WHITE_START_M = 10e-3  # where it starts: noisy (the EKF2 figure) until the inno
 RATE_TAU_S = 0.5  # the disturbance estimate's rate, low-passed over this
 RATE_MARGIN = 3.5  # L wanted = this x the rate seen (Levant's L bounds the rate; the estimate lags it)
 FALL_S = 10.0  # the rate held decays over this: a gust's L stays for the next one
+LEVEL_STEPS = 32  # the level in steps of 1/32 (L by 4.4 % at a 4x ceiling): the gains are rewritten
+# only when a step is crossed, not at every pose (a campaign's N = 1000 paid 6 % of its tick for it)
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,7 @@ class Ceilings:
     L_base: np.ndarray
     L_ratio: np.ndarray
     C_ratio: np.ndarray
+    active: bool = False  # any ceiling above its gain (read every tick: kept, not recomputed)
 
     @staticmethod
     def make(L_base, L_max, C_base, C_max, n: int = 1) -> "Ceilings":
@@ -51,11 +57,8 @@ class Ceilings:
             r = np.asarray(hi, float) / np.asarray(lo, float)
             return np.ascontiguousarray(np.broadcast_to(np.maximum(r, 1.0), (n, 3)))
         L = np.ascontiguousarray(np.broadcast_to(np.asarray(L_base, float), (n, 3)))
-        return Ceilings(L, ratio(L_max, L_base), ratio(C_max, C_base))
-
-    @property
-    def active(self) -> bool:
-        return bool(np.any(self.L_ratio > 1.0) or np.any(self.C_ratio > 1.0))
+        Lr, Cr = ratio(L_max, L_base), ratio(C_max, C_base)
+        return Ceilings(L, Lr, Cr, bool(np.any(Lr > 1.0) or np.any(Cr > 1.0)))
 
 
 @dataclass
@@ -83,37 +86,51 @@ def step(st: State, innov_m, dist_mps2, committed, t_s, flying, ceilings: Ceilin
     (N, 3), committed (N,) bool, capture times (N,), flying (N,) bool: on the ground nothing rises)
     into the statistics and the level. In place; returns st."""
     t = np.broadcast_to(np.asarray(t_s, float), committed.shape)
-    first = committed & np.isnan(st.last_t_s)
-    upd = committed & ~first
-    if first.any():
-        st.prev_innov_m[first] = innov_m[first]
-        st.prev_dist_mps2[first] = dist_mps2[first]
-        st.last_t_s[first] = t[first]
-    if not upd.any():
-        return st
-    dt = np.clip(t - np.nan_to_num(st.last_t_s), 1e-3, 0.5)[:, None]
-    u = upd[:, None]
-    d = innov_m - st.prev_innov_m
-    kw = 1.0 - np.exp(-dt / WHITE_TAU_S)
-    st.white_var_m2[:] = np.where(u, st.white_var_m2 + kw * (0.5 * d * d - st.white_var_m2), st.white_var_m2)
-    kr = 1.0 - np.exp(-dt / RATE_TAU_S)
-    rate = (dist_mps2 - st.prev_dist_mps2) / dt
-    st.rate_lp_mps3[:] = np.where(u, st.rate_lp_mps3 + kr * (rate - st.rate_lp_mps3), st.rate_lp_mps3)
-    clean = (st.white_var_m2 < WHITE_CLEAN_M ** 2) & np.asarray(flying, bool)[:, None]
-    seen = np.where(clean, np.abs(st.rate_lp_mps3), 0.0)
-    held = np.maximum(seen, st.rate_held_mps3 * np.exp(-dt / FALL_S))
-    st.rate_held_mps3[:] = np.where(u, held, st.rate_held_mps3)
-    wanted = np.maximum(RATE_MARGIN * st.rate_held_mps3 / ceilings.L_base, 1.0)
-    free = ceilings.L_ratio > 1.0
-    lr = np.log(np.where(free, ceilings.L_ratio, 2.0))
-    level = np.where(u, np.where(free, np.clip(np.log(wanted) / lr, 0.0, 1.0), 0.0), st.level)
-    if np.any(level != st.level):
-        st.level[:] = level
+    if _step(st.prev_innov_m, st.white_var_m2, st.prev_dist_mps2, st.rate_lp_mps3, st.rate_held_mps3, st.level,
+             st.last_t_s, np.ascontiguousarray(innov_m), np.ascontiguousarray(dist_mps2), committed,
+             np.ascontiguousarray(t), np.ascontiguousarray(flying), ceilings.L_base, ceilings.L_ratio):
         st.changed = True
-    st.prev_innov_m[:] = np.where(u, innov_m, st.prev_innov_m)
-    st.prev_dist_mps2[:] = np.where(u, dist_mps2, st.prev_dist_mps2)
-    st.last_t_s[:] = np.where(upd, t, st.last_t_s)
     return st
+
+
+@njit(_nrt=False)
+def _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, innov, dist, committed, t, flying,
+          L_base, L_ratio):
+    """step's arithmetic per vehicle and axis (a campaign's N = 1000 in numpy calls cost 12-15 % of
+    its whole tick). Returns True when a level moved."""
+    changed = False
+    clean_var = WHITE_CLEAN_M * WHITE_CLEAN_M
+    for i in range(committed.shape[0]):
+        if not committed[i]:
+            continue
+        if math.isnan(last_t[i]):
+            for j in range(3):
+                prev_innov[i, j] = innov[i, j]
+                prev_dist[i, j] = dist[i, j]
+            last_t[i] = t[i]
+            continue
+        dt = min(0.5, max(1e-3, t[i] - last_t[i]))
+        kw = 1.0 - math.exp(-dt / WHITE_TAU_S)
+        kr = 1.0 - math.exp(-dt / RATE_TAU_S)
+        decay = math.exp(-dt / FALL_S)
+        for j in range(3):
+            d = innov[i, j] - prev_innov[i, j]
+            white_var[i, j] += kw * (0.5 * d * d - white_var[i, j])
+            rate_lp[i, j] += kr * ((dist[i, j] - prev_dist[i, j]) / dt - rate_lp[i, j])
+            seen = abs(rate_lp[i, j]) if (white_var[i, j] < clean_var and flying[i]) else 0.0
+            rate_held[i, j] = max(seen, rate_held[i, j] * decay)
+            new = 0.0
+            if L_ratio[i, j] > 1.0:
+                wanted = max(RATE_MARGIN * rate_held[i, j] / L_base[i, j], 1.0)
+                new = min(1.0, max(0.0, math.log(wanted) / math.log(L_ratio[i, j])))
+                new = math.floor(new * LEVEL_STEPS + 0.5) / LEVEL_STEPS
+            if new != level[i, j]:
+                level[i, j] = new
+                changed = True
+            prev_innov[i, j] = innov[i, j]
+            prev_dist[i, j] = dist[i, j]
+        last_t[i] = t[i]
+    return changed
 
 
 def scales(level, ceilings: Ceilings) -> tuple[np.ndarray, np.ndarray]:
@@ -130,5 +147,21 @@ def apply(obs_block, sta_block, obs_base, sta_base, L_scale, C_scale) -> None:
     obs_block[2] = obs_base[2] * L_scale
     sta_block[1] = sta_base[1] * np.sqrt(C_scale)
     sta_block[2] = sta_base[2] * C_scale
+
+
+@njit(_nrt=False)
+def apply_level(obs_block, sta_block, obs_base, sta_base, level, L_ratio, C_ratio) -> None:
+    """apply() for a level, per vehicle and axis in one pass (the campaign writes every pose)."""
+    for i in range(level.shape[0]):
+        for j in range(3):
+            lv = level[i, j]
+            Ls = L_ratio[i, j] ** lv
+            Cs = C_ratio[i, j] ** lv
+            c = Ls ** (1.0 / 3.0)
+            obs_block[0, i, j] = obs_base[0, i, j] * c
+            obs_block[1, i, j] = obs_base[1, i, j] * c * c
+            obs_block[2, i, j] = obs_base[2, i, j] * Ls
+            sta_block[1, i, j] = sta_base[1, i, j] * math.sqrt(Cs)
+            sta_block[2, i, j] = sta_base[2, i, j] * Cs
 
 

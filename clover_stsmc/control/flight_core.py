@@ -148,23 +148,24 @@ def _adapt_gains(core: Core, ctrl) -> None:
     if ceil is None or core.adapt is None or (not core.adapt.changed and core.adapt_ctrl is ctrl):
         return
     core.adapt.changed = False
-    L_s, C_s = ADAPT.scales(core.adapt.level, ceil)
     if core.adapt_ctrl is not ctrl:
         obs, sta = ctrl._obs_gains, ctrl._gains
         if core.adapt_ctrl is None:
-            core.adapt_base = (obs.copy(), sta.copy())
-        else:
-            L0, C0 = core.adapt_base[2], core.adapt_base[3]
+            core.adapt_base = (obs.copy(), sta.copy(), None)
+        else:  # the new controller's gains over the scales last applied to the old one
+            L0, C0 = ADAPT.scales(core.adapt_base[2], ceil)
             base_o, base_s = obs.copy(), sta.copy()
             base_o[0] /= np.cbrt(L0)
             base_o[1] /= np.cbrt(L0) ** 2
             base_o[2] /= L0
             base_s[1] /= np.sqrt(C0)
             base_s[2] /= C0
-            core.adapt_base = (base_o, base_s)
+            core.adapt_base = (base_o, base_s, None)
         core.adapt_ctrl = ctrl
-    ADAPT.apply(ctrl._obs_gains, ctrl._gains, core.adapt_base[0], core.adapt_base[1], L_s, C_s)
-    core.adapt_base = (core.adapt_base[0], core.adapt_base[1], L_s, C_s)
+    level = core.adapt.level
+    ADAPT.apply_level(ctrl._obs_gains, ctrl._gains, core.adapt_base[0], core.adapt_base[1], level, ceil.L_ratio,
+                      ceil.C_ratio)
+    core.adapt_base = (core.adapt_base[0], core.adapt_base[1], level.copy())
 
 
 def take_off_from(core: Core, ctrl) -> Core:
@@ -465,6 +466,8 @@ def warm_up(ctrl, dt_s: float, p: Params):
     ~150 ms on its first call and compiling it far more; neither may land in a control tick."""
     n = ctrl.n
     z = np.zeros((n, 3))
+    # The throw-away core may adapt the gains (control/adaptation.py): they are put back after.
+    saved = (ctrl._obs_gains.copy(), ctrl._gains.copy())
     core = start(ctrl, 0.0, z)
     gains = ctrl.observer_gains
     no, yes = np.zeros(n, dtype=np.bool_), np.ones(n, dtype=np.bool_)
@@ -473,3 +476,4 @@ def warm_up(ctrl, dt_s: float, p: Params):
     for t, frozen in ((0.01, yes), (0.02, no), (0.03, no), (1.0, no)):  # ground, flight, hover estimate, coast
         measure(core, gains, t if t < 1.0 else 0.5, z + t, yes, frozen, p)
         control(core, ctrl, t, ref, np.zeros(n), Gating(frozen, yes, np.full(n, -np.inf)), att, dt_s, p)
+    ctrl._obs_gains[:], ctrl._gains[:] = saved
