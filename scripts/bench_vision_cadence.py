@@ -1,6 +1,6 @@
 """The estimator's CPU per frame back to back vs at the camera's cadence (docs/install.md, "CPU budget").
 
-    python scripts/bench_vision_cadence.py [--frames 200] [--height-m 2.0 3.4] [--fps 40] [--blocks 4]
+    python scripts/bench_vision_cadence.py [--frames 200] [--height-m 2.0 3.4] [--fps 40] [--blocks 4] [--full-dictionary]
 
 Renders a tracking path over the shipped `cmit` map (320x240, climbing from the first to the second
 height, as the CPU bench's helix does), then runs the same frames through one PoseEstimator
@@ -8,6 +8,9 @@ height, as the CPU bench's helix does), then runs the same frames through one Po
 one frame per camera period with the thread asleep in between (as the node's pose worker runs).
 Timed in this thread's CPU seconds (time.thread_time), so a sleep costs nothing; what differs is
 what the same work costs after 20-odd ms in which other threads and processes ran on the core.
+Each block's time is also split into detection (PoseEstimator.detect) and the rest (the pose).
+The tracking detector holds the map's codes only, as in a flight (ArucoPose sets it);
+--full-dictionary keeps the map's whole dictionary (as the camera page does).
 """
 
 from __future__ import annotations
@@ -26,10 +29,21 @@ from clover_stsmc.vision.maps import load_map, rot_zyx
 from sitl.camera import SyntheticCamera
 
 
-def run_block(est: PoseEstimator, path, t0_s: float, period_s: float, paced: bool) -> float:
-    """Thread CPU seconds per frame over the path; `paced`: one frame per period_s of wall time."""
+def run_block(est: PoseEstimator, path, t0_s: float, period_s: float, paced: bool) -> tuple:
+    """Thread CPU seconds per frame over the path, and of it in detection; `paced`: one frame per
+    period_s of wall time."""
     est.last = None
     cpu = 0.0
+    detect_s = [0.0]
+    detect = est.detect
+
+    def timed_detect(*a):
+        c = time.thread_time()
+        out = detect(*a)
+        detect_s[0] += time.thread_time() - c
+        return out
+
+    est.detect = timed_detect
     next_wall = time.monotonic()
     for k, f in enumerate(path):
         if paced:
@@ -39,7 +53,8 @@ def run_block(est: PoseEstimator, path, t0_s: float, period_s: float, paced: boo
         cpu += time.thread_time() - c0
         if paced:
             time.sleep(max(0.0, next_wall - time.monotonic()))
-    return cpu / len(path)
+    del est.detect
+    return cpu / len(path), detect_s[0] / len(path)
 
 
 def main():
@@ -48,6 +63,8 @@ def main():
     ap.add_argument("--height-m", type=float, nargs=2, default=[2.0, 3.4])
     ap.add_argument("--fps", type=float, default=40.0)
     ap.add_argument("--blocks", type=int, default=4, help="pairs of blocks (back to back, paced), alternated")
+    ap.add_argument("--full-dictionary", action="store_true",
+                    help="the tracking detector with the map's whole dictionary (the camera page's), not its codes only")
     args = ap.parse_args()
     cv2.setNumThreads(1)  # as the node's pose worker
     m = load_map("cmit")
@@ -61,7 +78,7 @@ def main():
         h = h0 + (h1 - h0) * k / max(1, args.frames - 1)
         path.append(sc.render([c[0] + math.cos(a), c[1] + math.sin(a), -h], rot_zyx(a, 0.03, -0.02)))
     est = PoseEstimator(m, cam)
-    est.track_map_ids_only = True  # as a flight's pose source (ArucoPose) sets it; an older tree ignores it
+    est.track_map_ids_only = not args.full_dictionary  # as a flight's pose source (ArucoPose) sets it
     period_s = 1.0 / args.fps
     rows = {"back to back": [], "paced": []}
     for b in range(args.blocks):
@@ -70,7 +87,10 @@ def main():
     print(f"{args.frames} frames, {h0:g}-{h1:g} m, {est.stats.poses} poses of {est.stats.frames}; "
           f"ms of thread CPU per frame, blocks alternated:")
     for name, v in rows.items():
-        print(f"  {name:<13} " + " ".join(f"{x * 1e3:.2f}" for x in v) + f"   median {np.median(v) * 1e3:.2f}")
+        tot = [x[0] for x in v]
+        det = [x[1] for x in v]
+        print(f"  {name:<13} " + " ".join(f"{x * 1e3:.2f}" for x in tot) + f"   median {np.median(tot) * 1e3:.2f}"
+              f"   (detection {np.median(det) * 1e3:.2f}, the rest {np.median(np.subtract(tot, det)) * 1e3:.2f})")
 
 
 if __name__ == "__main__":

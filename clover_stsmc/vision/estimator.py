@@ -240,7 +240,7 @@ class PoseEstimator:
         its id's code alone, at the same corners. What the smaller dictionary does not do: read
         the candidates that are not map markers against the other codes (a candidate that is no
         marker, most of them, is compared with every code in four rotations: with DICT_4X4_250
-        and a 100-marker map, 1.32 -> 1.20 ms a frame at 320x240). So a foreign id (not in the
+        and a 100-marker map, 1.31 -> 1.17 ms a frame at 320x240, 2-3.4 m). So a foreign id (not in the
         map) goes uncounted while tracking; a frame detected in full still reports it."""
         d, p = det.getDictionary(), det.getDetectorParameters()
         if int(d.maxCorrectionBits * p.errorCorrectionRate) != 0:
