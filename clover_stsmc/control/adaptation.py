@@ -14,7 +14,8 @@ L is by definition a bound on the disturbance's rate (gains.py). So it is measur
   1-2.5 mm); on a noisy pose nothing is measured and L stays the configured one;
 * on a clean pose the disturbance estimate's rate (low-passed over RATE_TAU_S) is peak-held with a
   decay over FALL_S, and L is RATE_MARGIN times it, between the configured L and its ceiling
-  (a calm helix's drag turns at ~0.25 m/s^3: L stays 2; gusts of 1 m/s std: 1-3 m/s^3).
+  (a calm clean helix flies as with fixed L: the same RMS and tilt to 0.1; issue 12's wind helix,
+  gusts of 1 m/s std, holds 3-5 m/s^3: L at its ceiling).
 
 Like Shtessel, Taleb and Plestan's adaptive super-twisting (Automatica 48(5), 2012) the gains rise
 fast and fall slowly; unlike it the variable is the quantity L bounds, so there is no threshold on
