@@ -268,7 +268,7 @@ def test_fly_serves_the_page_against_the_simulated_camera_and_chromium_shows_it(
     # two loaded cores starved the pose for 1 s (a handover, as it should be); the page is under test here, not
     # the machine's headroom.
     proc = subprocess.Popen([*CLI, "fly", "--sitl", "--speed", "0.5", "--map", "cmit", "--trajectory", "hover",
-                             "--duration-s", "20", "--http", f"127.0.0.1:{port}", "--quiet", "--log", str(tmp_path / "f.csv")],
+                             "--duration-s", "10", "--http", f"127.0.0.1:{port}", "--quiet", "--log", str(tmp_path / "f.csv")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         rec = wait_pose(url, proc, 180, until=lambda pose: abs(pose["pos_ned_m"][2] + 2.0) < 0.1)  # climbed
