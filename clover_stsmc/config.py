@@ -240,7 +240,7 @@ def _optional_vector3(f, key: str, default):
     """A per-axis bound that null switches off."""
     if f.has(key) and f.raw(key) is None:
         return None
-    return f.vector3(key, default, 0, 1000, lo_open=True) if default is not None or f.has(key) else None
+    return f.vector3(key, default, 0, 1000, lo_open=True)
 
 
 def load_config(path: str | Path | None) -> Config:
@@ -290,15 +290,18 @@ def stsmc_gains(cfg: ControlConfig, n: int = 1) -> StsmcGains:
                            cfg.inner_loop_lead_s, cfg.sta_linear_beta, n=n)
 
 
-def adaptation_ceilings(cfg: ControlConfig, n: int = 1):
-    """control/adaptation.py's ceilings, or None: no ceiling given, or gains set explicitly (an
-    explicit k1 or lambda means those gains, not a range)."""
+def adaptation_ceilings(cfg: ControlConfig, n: int = 1, L=None, C=None):
+    """control/adaptation.py's ceilings over cfg's L and C (or the L and C given, (n, 3): a
+    campaign's drawn ones), or None: no ceiling given, or gains set explicitly (an explicit k1 or
+    lambda means those gains, not a range)."""
     if cfg.adaptive_rate_bound_max_mps3 is None and cfg.adaptive_sta_rate_bound_max_mps3 is None:
         return None
     if any(k in cfg.gains for k in ("lambda1", "lambda2", "lambda3", "k1", "k2")):
         return None
-    L = np.asarray(cfg.disturbance_rate_bound_mps3, float)
-    C = L if cfg.sta_rate_bound_mps3 is None else np.asarray(cfg.sta_rate_bound_mps3, float)
+    if L is None:
+        L = np.asarray(cfg.disturbance_rate_bound_mps3, float)
+    if C is None:
+        C = L if cfg.sta_rate_bound_mps3 is None else np.asarray(cfg.sta_rate_bound_mps3, float)
     L_max = L if cfg.adaptive_rate_bound_max_mps3 is None else cfg.adaptive_rate_bound_max_mps3
     C_max = C if cfg.adaptive_sta_rate_bound_max_mps3 is None else cfg.adaptive_sta_rate_bound_max_mps3
     c = Ceilings.make(L, L_max, C, C_max, n)

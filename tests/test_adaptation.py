@@ -99,3 +99,31 @@ def test_the_wind_helix_meets_issue_12s_6_cm(tmp_path):
     assert m["shipped"]["rms_m"] <= 0.06, m
     assert m["shipped"]["tilt_sp_p95_deg"] <= 1.3 * m["pid"]["tilt_sp_p95_deg"], m
     assert m["fixed"]["rms_m"] > 0.10, m  # what the adaptation buys
+
+
+def test_a_backed_off_controller_keeps_the_level_over_its_own_gains():
+    """The node's oscillation back-off builds a new controller from the gains in use (adapted ones):
+    the core takes that controller's unadapted gains as the back-off of the unadapted ones."""
+    from clover_stsmc.config import build_controller
+    from clover_stsmc.control import flight_core as FC
+    from clover_stsmc.control.controller import StsmcController
+    from clover_stsmc.control.gains import StsmcGains, backed_off
+
+    ctrl = build_controller(ControlConfig())
+    base_obs, base_sta = ctrl._obs_gains.copy(), ctrl._gains.copy()
+    core = FC.start(ctrl, 0.0, np.zeros((1, 3)))
+    core.adapt.level[:] = [[0.5, 1.0, 0.0]]
+    core.adapt.changed = True
+    FC._adapt_gains(core, ctrl)
+    L, C = A.scales(core.adapt.level, ctrl.ceilings)
+    assert np.allclose(ctrl._obs_gains[2], base_obs[2] * L) and np.allclose(ctrl._gains[2], base_sta[2] * C)
+    new = StsmcController(ctrl.observer_gains, backed_off(ctrl.gains, 0.5), ctrl.limits)
+    new.ceilings = ctrl.ceilings
+    FC._adapt_gains(core, new)  # same level: the back-off's gains stand, over its own unadapted ones
+    assert np.allclose(core.adapt_base[1][2], 0.5 * base_sta[2]) and np.allclose(core.adapt_base[0], base_obs)
+    assert np.allclose(new._gains[2], 0.5 * base_sta[2] * C)
+    core.adapt.level[:] = 0.0
+    core.adapt.changed = True
+    FC._adapt_gains(core, new)
+    assert np.allclose(new._gains[1:3], backed_off(StsmcGains(*base_sta), 0.5).record()[1:3])
+    assert np.allclose(new._obs_gains, base_obs)

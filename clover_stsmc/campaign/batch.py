@@ -26,9 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import ControlConfig, NodeConfig, build_controller, observer_gains, stsmc_gains
+from ..config import ControlConfig, NodeConfig, adaptation_ceilings, build_controller, observer_gains, stsmc_gains
 from ..control import flight_core as FC
-from ..control.adaptation import Ceilings
 from ..control import hover_thrust as HTE
 from ..control.controller import Reference, StsmcController
 from ..control.gains import ObserverGains, StsmcGains, levant_observer_gains, super_twisting_gains
@@ -137,10 +136,7 @@ def _controller(cfg: ControlConfig, name: str, fs: FlightSet, hover_believed: np
                              sg.injection, pick_xy("lead_s", sg.lead_s), pick_xy("beta", sg.beta), n=n)
         new = StsmcController(og, sg, ctrl.limits)
         if ctrl.ceilings is not None:  # the same ceilings over the drawn L and C
-            L_max = cfg.adaptive_rate_bound_max_mps3 or cfg.disturbance_rate_bound_mps3
-            C_max = cfg.adaptive_sta_rate_bound_max_mps3 or base_C[0]
-            c = Ceilings.make(L3, L_max, C3, C_max, n)
-            new.ceilings = c if c.active else None
+            new.ceilings = adaptation_ceilings(cfg, n, L3, C3)
         return new
     return type(ctrl)(og, ctrl.gains, ctrl.limits)
 

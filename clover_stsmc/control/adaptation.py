@@ -79,7 +79,8 @@ class State:
     def zeros(n: int) -> "State":
         z = np.zeros((n, 3))
         # Pessimistic start: noisy until the innovations have shown otherwise.
-        return State(z.copy(), np.full((n, 3), WHITE_START_M ** 2), z.copy(), z.copy(), z.copy(), z.copy(), np.full(n, np.nan))
+        return State(z.copy(), np.full((n, 3), WHITE_START_M ** 2), z.copy(), z.copy(), z.copy(), z.copy(),
+                     np.full(n, np.nan))
 
 
 def step(st: State, innov_m, dist_mps2, committed, t_s, flying, ceilings: Ceilings) -> State:
@@ -139,20 +140,12 @@ def scales(level, ceilings: Ceilings) -> tuple[np.ndarray, np.ndarray]:
     return ceilings.L_ratio ** level, ceilings.C_ratio ** level
 
 
-def apply(obs_block, sta_block, obs_base, sta_base, L_scale, C_scale) -> None:
-    """Write the scaled gains into the controller's blocks (gains.Record: rows lambda1, lambda2,
-    lambda3, ... and c1, k1, k2, ...), in place, from their unadapted values: Levant's gains scale
-    as L^(1/3), L^(2/3), L; the STA's as sqrt(C), C."""
-    obs_block[0] = obs_base[0] * np.cbrt(L_scale)
-    obs_block[1] = obs_base[1] * np.cbrt(L_scale) ** 2
-    obs_block[2] = obs_base[2] * L_scale
-    sta_block[1] = sta_base[1] * np.sqrt(C_scale)
-    sta_block[2] = sta_base[2] * C_scale
-
-
 @njit(_nrt=False)
 def apply_level(obs_block, sta_block, obs_base, sta_base, level, L_ratio, C_ratio) -> None:
-    """apply() for a level, per vehicle and axis in one pass (the campaign writes every pose)."""
+    """Write the gains for the level into the controller's blocks (gains.Record: rows lambda1,
+    lambda2, lambda3, ... and c1, k1, k2, ...), in place, from their unadapted values: L and C
+    scale by their ceiling ratios to the power level, Levant's gains as L^(1/3), L^(2/3), L, the
+    STA's as sqrt(C), C. A negative level undoes a level: the unadapted gains from adapted ones."""
     for i in range(level.shape[0]):
         for j in range(3):
             lv = level[i, j]

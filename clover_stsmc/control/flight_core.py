@@ -96,12 +96,13 @@ class Core:
     gate_innov_m: np.ndarray  # (N, 3) the last measurement minus its prediction
     law: object  # the controller's own state (its observer field is replaced every tick)
     # The observer's L raised on a clean pose whose disturbance moves fast (control/adaptation.py):
-    # its state (None: the controller has no ceilings above its gains), the controller whose gain
-    # blocks it last wrote and their unadapted values.
+    # its state and ceilings (None: the controller has no ceilings above its gains), the controller
+    # whose gain blocks it last wrote, their unadapted values and the level written.
     adapt: object = None
+    adapt_ceilings: object = None
     adapt_ctrl: object = None
     adapt_base: tuple = ()
-    adapt_ceilings: object = None
+    adapt_level: object = None
 
     @property
     def n(self) -> int:
@@ -132,40 +133,32 @@ def start(ctrl, t_s, pos_ned_m, meas_period_s: float = 0.05) -> Core:
                 np.zeros(n, dtype=np.bool_), ctrl.limits.hover_thrust.copy(), np.full(n, np.nan), np.zeros(HISTORY),
                 np.zeros((HISTORY, n, 3)), np.zeros(2, dtype=np.int64), np.zeros(n, dtype=np.int64),
                 np.zeros((n, 3)), ctrl.init_state(p),
-                ADAPT.State.zeros(n) if _ceilings(ctrl) is not None else None, None, (), _ceilings(ctrl))
+                *_adaptation(ctrl, n))
 
 
-def _ceilings(ctrl):
+def _adaptation(ctrl, n: int) -> tuple:
+    """(state, ceilings) of the adaptation for ctrl, or (None, None) without ceilings above its gains."""
     c = getattr(ctrl, "ceilings", None)
-    return c if c is not None and c.active else None
+    return (ADAPT.State.zeros(n), c) if c is not None and c.active else (None, None)
 
 
 def _adapt_gains(core: Core, ctrl) -> None:
     """Write the adapted L and C into ctrl's gain blocks. A controller the core has not seen (the
     node's back-off builds a new one from the gains in use) gives the unadapted values anew: its
-    blocks over the scales last applied."""
-    ceil = _ceilings(ctrl)
-    if ceil is None or core.adapt is None or (not core.adapt.changed and core.adapt_ctrl is ctrl):
+    blocks with the level last applied undone."""
+    if core.adapt is None or (not core.adapt.changed and core.adapt_ctrl is ctrl):
         return
     core.adapt.changed = False
+    ceil = core.adapt_ceilings
     if core.adapt_ctrl is not ctrl:
         obs, sta = ctrl._obs_gains, ctrl._gains
-        if core.adapt_ctrl is None:
-            core.adapt_base = (obs.copy(), sta.copy(), None)
-        else:  # the new controller's gains over the scales last applied to the old one
-            L0, C0 = ADAPT.scales(core.adapt_base[2], ceil)
-            base_o, base_s = obs.copy(), sta.copy()
-            base_o[0] /= np.cbrt(L0)
-            base_o[1] /= np.cbrt(L0) ** 2
-            base_o[2] /= L0
-            base_s[1] /= np.sqrt(C0)
-            base_s[2] /= C0
-            core.adapt_base = (base_o, base_s, None)
-        core.adapt_ctrl = ctrl
-    level = core.adapt.level
-    ADAPT.apply_level(ctrl._obs_gains, ctrl._gains, core.adapt_base[0], core.adapt_base[1], level, ceil.L_ratio,
-                      ceil.C_ratio)
-    core.adapt_base = (core.adapt_base[0], core.adapt_base[1], level.copy())
+        base_o, base_s = obs.copy(), sta.copy()
+        if core.adapt_ctrl is not None:
+            ADAPT.apply_level(base_o, base_s, obs, sta, -core.adapt_level, ceil.L_ratio, ceil.C_ratio)
+        core.adapt_base, core.adapt_ctrl = (base_o, base_s), ctrl
+    core.adapt_level = core.adapt.level.copy()
+    ADAPT.apply_level(ctrl._obs_gains, ctrl._gains, core.adapt_base[0], core.adapt_base[1], core.adapt_level,
+                      ceil.L_ratio, ceil.C_ratio)
 
 
 def take_off_from(core: Core, ctrl) -> Core:
