@@ -128,7 +128,9 @@ def summary(roll_sp_rad, pitch_sp_rad, u_xy_mps2, dt_s: float, band_hz=(0.5, 3.0
     if u.shape[-1] == 0:  # nothing scored (a flight shorter than the scoring's start)
         return {key: np.full(u.shape[:-2], np.nan) for key in METRIC_KEYS}
     out = {"tilt_sp_p95_deg": np.degrees(tilt_p95_rad(roll_sp_rad, pitch_sp_rad)),
-           "u_tv_per_s": total_variation_per_s(u, dt_s).sum(axis=-1)}
+           # One scored sample (a flight cut a tick after the scoring's start) has no variation.
+           "u_tv_per_s": (total_variation_per_s(u, dt_s).sum(axis=-1) if u.shape[-1] >= 2
+                          else np.full(u.shape[:-2], np.nan))}
     try:
         pk = horizontal_peak(u, dt_s, band_hz)
         out["peak_hz"], out["peak_ratio"] = pk.freq_hz, pk.ratio

@@ -120,6 +120,10 @@ def test_horizontal_peak_counts_a_circular_cycle_once():
     assert pk.level == pytest.approx(each.level.sum(), rel=1e-9)
     s = O.summary(np.zeros((2, 5)), np.zeros((2, 5)), np.zeros((2, 2, 5)), dt)  # too short for the band
     assert np.all(np.isnan(s["peak_ratio"])) and s["tilt_sp_p95_deg"].shape == (2,)
+    # One scored sample (a flight cut a tick after the scoring starts) raised from the total variation.
+    one = O.summary(np.full((2, 1), 0.1), np.zeros((2, 1)), np.zeros((2, 2, 1)), dt)
+    assert np.all(np.isnan(one["u_tv_per_s"])) and np.all(np.isnan(one["peak_ratio"]))
+    assert one["tilt_sp_p95_deg"] == pytest.approx(np.degrees(0.1))
 
 
 def test_a_flight_shorter_than_the_scoring_start_has_no_oscillation_figures_and_no_crash():
