@@ -269,6 +269,9 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
         else:
             extra = [a for k, v in (("--estimator", args.estimator), ("--airframe", args.airframe)) if v
                      for a in (k, v)]
+            from sitl.vehicle import load_airframe
+            from .config import with_airframe_drag
+            cfg = with_airframe_drag(cfg, load_airframe(af))  # as lockstep does: the simulated airframe's drag
             # The simulator's kernels too, into the cache it loads them from: compiled in its own
             # process at start, on an empty cache they kept its first heartbeat past the node's wait.
             warm_kernels(cfg, [controller], sitl=True, camera=cfg.node.pose == "aruco")

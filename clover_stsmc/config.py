@@ -69,6 +69,12 @@ class ControlConfig:
     # and C (or null): fixed gains. Never above L, C on a pose as noisy as PX4's EKF2.
     adaptive_rate_bound_max_mps3: tuple | None = (8.0, 8.0, 2.0)
     adaptive_sta_rate_bound_max_mps3: tuple | None = (1.0, 1.0, 2.0)
+    # The airframe's linear drag per unit mass, 1/s per axis (PX4 SIH: SIH_KDV / SIH_MASS = 1): the
+    # observer predicts with it, so it does not have to learn a disturbance that follows the vehicle's
+    # own velocity, which put a 1.6 Hz line in the camera dry run (docs/control-lag.md). 0: the drag
+    # is left to the disturbance estimate. None (not given): a dry run and a campaign take the
+    # simulated airframe's on x, y (with_airframe_drag); a real flight 0 (`clover-stsmc design` fits it).
+    drag_per_s: tuple | None = None
     gains: dict = field(default_factory=dict)  # explicit overrides, each (x, y, z)
     limits: LimitsConfig = LimitsConfig()
     pid: PidGains = PidGains()
@@ -227,6 +233,8 @@ def parse_control(f: Fields) -> ControlConfig:
         inner_loop_lead_s=f.vector3("inner_loop_lead_s", d.inner_loop_lead_s, 0, 1),
         sta_linear_beta=f.vector3("sta_linear_beta", d.sta_linear_beta, 0, 100),
         sta_boundary_m_s=f.vector3("sta_boundary_m_s", d.sta_boundary_m_s, 0, 10),
+        drag_per_s=(None if not f.has("drag_per_s") or f.raw("drag_per_s") is None
+                    else f.vector3("drag_per_s", (0.0, 0.0, 0.0), 0, 100)),
         adaptive_rate_bound_max_mps3=_optional_vector3(f, "adaptive_rate_bound_max_mps3", d.adaptive_rate_bound_max_mps3),
         adaptive_sta_rate_bound_max_mps3=_optional_vector3(f, "adaptive_sta_rate_bound_max_mps3",
                                                            d.adaptive_sta_rate_bound_max_mps3),
@@ -234,6 +242,22 @@ def parse_control(f: Fields) -> ControlConfig:
     )
     f.done()
     return cfg
+
+
+def airframe_drag_per_s(airframe) -> tuple:
+    """A simulated airframe's linear drag per unit mass on x, y (1/s); z left to the disturbance
+    estimate (modelled on z too, the vertical error on PX4's estimate grew: 11.0 -> 13.1 cm)."""
+    d = float(airframe.drag_linear_n_s_per_m) / float(airframe.mass_kg)
+    return (d, d, 0.0)
+
+
+def with_airframe_drag(cfg, airframe):
+    """cfg (a Config or a ControlConfig) with the airframe's drag where drag_per_s was not given."""
+    cc = cfg.control if isinstance(cfg, Config) else cfg
+    if cc.drag_per_s is not None:
+        return cfg
+    cc = replace(cc, drag_per_s=airframe_drag_per_s(airframe))
+    return replace(cfg, control=cc) if isinstance(cfg, Config) else cc
 
 
 def _optional_vector3(f, key: str, default):
@@ -277,7 +301,7 @@ def observer_gains(cfg: ControlConfig, n: int = 1) -> ObserverGains:
     return ObserverGains.make(
         g.get("lambda1", l1), g.get("lambda2", l2), g.get("lambda3", l3),
         g.get("eps_m", eps) if cfg.smoothing == "sat" else 0.0,
-        2.0 * cfg.disturbance_bound_mps2, n=n,
+        2.0 * cfg.disturbance_bound_mps2, n=n, drag_per_s=cfg.drag_per_s or 0.0,
     )
 
 

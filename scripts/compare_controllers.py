@@ -67,12 +67,16 @@ GAIN_SETS = {
     "C0.25-c1": {"C": [0.25, 0.25, 2.0], "c1": [1.0, 1.0, 1.5]},
     "C0.25-L1": {"C": [0.25, 0.25, 2.0], "L": [1.0, 1.0, 2.0]},
     "L1": {"L": [1.0, 1.0, 2.0]},
+    # the observer predicting with the airframe's linear drag (SIH: 1/s): on x, y; on all three
+    "drag1": {"drag": [1.0, 1.0, 0.0]},
+    "drag1z": {"drag": [1.0, 1.0, 1.0]},
+    "nodrag": {"drag": [0.0, 0.0, 0.0]},
     "shipped": None,  # no --config: whatever config.py ships (C 0.5, lead 0.15 s, beta 2, layer 0.1 m/s on x, y, L adapted 2-8)
 }
 # set keys outside control.gains
 CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3", "c1": "c1", "beta": "sta_linear_beta",
                 "C": "sta_rate_bound_mps3", "adaptL": "adaptive_rate_bound_max_mps3",
-                "adaptC": "adaptive_sta_rate_bound_max_mps3"}
+                "adaptC": "adaptive_sta_rate_bound_max_mps3", "drag": "drag_per_s"}
 WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=(1.0, 1.0, 0.5))  # issue 12's per-axis std
 CASES = {
     # name: (scenario, pose, CLI flags)

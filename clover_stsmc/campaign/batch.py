@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import ControlConfig, NodeConfig, adaptation_ceilings, build_controller, observer_gains, stsmc_gains
+from ..config import (ControlConfig, NodeConfig, adaptation_ceilings, build_controller, observer_gains, stsmc_gains,
+                      with_airframe_drag)
 from ..control import flight_core as FC
 from ..control import hover_thrust as HTE
 from ..control.controller import Reference, StsmcController
@@ -122,7 +123,7 @@ def _controller(cfg: ControlConfig, name: str, fs: FlightSet, hover_believed: np
     L3 = pick("L", base_L)
     l1, l2, l3 = levant_observer_gains(L3)
     og = observer_gains(cfg, n)
-    og = ObserverGains.make(l1, l2, l3, pick("eps_m", og.eps_m), og.dist_max_mps2, n)
+    og = ObserverGains.make(l1, l2, l3, pick("eps_m", og.eps_m), og.dist_max_mps2, n, drag_per_s=og.drag_per_s)
     if isinstance(ctrl, StsmcController):
         sg = stsmc_gains(cfg, n)
         base_C = L3 if cfg.sta_rate_bound_mps3 is None else np.broadcast_to(
@@ -270,6 +271,7 @@ def fly(controller: str, traj: Trajectory, duration_s: float, fs: FlightSet, cfg
     from sitl.vehicle import load_airframe
 
     af = airframe or load_airframe("clover4")
+    cfg = with_airframe_drag(cfg, af)  # the drag the observer predicts with, where none was given
     n = fs.n
     rng = np.random.default_rng(seed)
     v = VehicleBatch(af, n, physics_hz, seed=seed, mass_scale=fs.mass_scale)

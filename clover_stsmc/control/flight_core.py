@@ -269,14 +269,19 @@ def estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, max_cor
     else:
         mean_applied(times, acc, head, count, i, t_a[i], t_a[i] + corr, u_corr)
     for j in range(3):
+        drag = gains[5, i, j]  # the modelled drag: the observer's input is u - drag v
         out[0, j], out[1, j], out[2, j] = hosmo_axis_step(
-            prior[0, i, j], prior[1, i, j], prior[2, i, j], meas[i, j], u_corr[j], corr,
+            prior[0, i, j], prior[1, i, j], prior[2, i, j], meas[i, j],
+            u_corr[j] - drag * prior[1, i, j] if drag > 0.0 else u_corr[j], corr,
             gains[0, i, j], gains[1, i, j], gains[2, i, j], gains[3, i, j], gains[4, i, j])
     if dt > corr:
         for j in range(3):
             if coast:
                 out[2, j] = coast_dist[i, j]
-            out[0, j], out[1, j] = hosmo_axis_predict(out[0, j], out[1, j], out[2, j], u_all[j], dt - corr)
+            drag = gains[5, i, j]
+            out[0, j], out[1, j] = hosmo_axis_predict(out[0, j], out[1, j], out[2, j],
+                                                      u_all[j] - drag * out[1, j] if drag > 0.0 else u_all[j],
+                                                      dt - corr)
     if frozen:
         for j in range(3):
             out[2, j] = prior[2, i, j]
@@ -368,7 +373,11 @@ def _prepare(now, frozen, flying, pose_coast_s, anchor, ring, gains, stream, smo
                      out, u)
         correcting = now - t_a[i] < max_corr and not coasting
         for j in range(3):
-            est[0, i, j], est[1, i, j], est[2, i, j] = out[0, j], out[1, j], out[2, j]
+            # The law cancels everything that is not the command: the disturbance state and the
+            # modelled drag (0 when none is configured: the state as it is).
+            drag = gains[5, i, j]
+            est[0, i, j], est[1, i, j] = out[0, j], out[1, j]
+            est[2, i, j] = out[2, j] - drag * out[1, j] if drag > 0.0 else out[2, j]
             innov[i, j] = meas[i, j] - prior[0, i, j] if correcting else 0.0
 
 
@@ -424,7 +433,11 @@ def measure(core: Core, gains: ObserverGains, t_s, pos_ned_m, valid, frozen, p: 
              p.resync_m, _anchor(core), _ring(core), gains.record(), (core.last_meas_t_s, core.meas_period_s),
              (core.dist_lp_mps2, core.dist_lp_set), core.resyncs, core.gate_innov_m, committed)
     if core.adapt is not None and committed.any():
-        ADAPT.step(core.adapt, core.gate_innov_m, core.prior[2], committed, _vec(t_s, n, np.float64),
+        # The rate of the whole disturbance the law cancels (the state plus the modelled drag): a gust
+        # moves both; with the drag modelled the state alone moves less and L would rise less.
+        drag = gains.drag_per_s
+        dist = core.prior[2] - drag * core.prior[1] if np.any(drag) else core.prior[2]
+        ADAPT.step(core.adapt, core.gate_innov_m, dist, committed, _vec(t_s, n, np.float64),
                    ~_vec(frozen, n, np.bool_), core.adapt_ceilings)
     return core
 

@@ -118,16 +118,20 @@ class ObserverGains(Record):
     lambda3: np.ndarray
     eps_m: np.ndarray  # 0 selects sign(.) in the disturbance channel, > 0 sat(./eps)
     dist_max_mps2: np.ndarray  # bound on the disturbance estimate
+    # The airframe's linear drag per unit mass (1/s): the flight core's observer predicts with
+    # u - drag v, so its disturbance state is what is left (control/flight_core.py). 0: none.
+    drag_per_s: np.ndarray
 
     @property
     def n(self) -> int:
         return self.lambda1.shape[0]
 
     @staticmethod
-    def make(lambda1, lambda2, lambda3, eps_m=0.0, dist_max_mps2=np.inf, n: int = 1) -> "ObserverGains":
+    def make(lambda1, lambda2, lambda3, eps_m=0.0, dist_max_mps2=np.inf, n: int = 1,
+             drag_per_s=0.0) -> "ObserverGains":
         return ObserverGains(
             _per_axis(lambda1, n), _per_axis(lambda2, n), _per_axis(lambda3, n),
-            _per_axis(eps_m, n), _per_axis(dist_max_mps2, n),
+            _per_axis(eps_m, n), _per_axis(dist_max_mps2, n), _per_axis(drag_per_s, n),
         )
 
 

@@ -13,7 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..clock import SimClock, VirtualClock
-from ..config import Config
+from ..config import Config, with_airframe_drag
 from ..errors import UserError
 from ..udp import UdpListener
 from .flight import FlightResult, Node
@@ -264,7 +264,9 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     sc = scenario or Scenario()
     ports = UdpPorts(2)
     node_port, truth_port = ports.ports
-    vb = VehicleBatch(load_airframe(sc.airframe), 1, sc.rate_hz, disturbance=sc.disturbance, seed=sc.seed)
+    airframe = load_airframe(sc.airframe)
+    cfg = with_airframe_drag(cfg, airframe)  # the observer's drag model, where the configuration gives none
+    vb = VehicleBatch(airframe, 1, sc.rate_hz, disturbance=sc.disturbance, seed=sc.seed)
     camera_spec = None
     map_path = None
     if cfg.node.pose == "aruco":
