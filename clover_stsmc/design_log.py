@@ -38,6 +38,7 @@ class LogDesign:
     design: D.Design
     measured_band_mps2: float  # u's 0.5-3 Hz RMS per horizontal axis in the log
     duration_s: float
+    drag_per_s: tuple | None = None  # (x, y) the airframe's linear drag per unit mass, fitted; None: no columns
 
 
 def _series(cols: dict, name: str, idx) -> np.ndarray:
@@ -101,7 +102,26 @@ def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: flo
     u = u[:, np.all(np.isfinite(u), axis=0)]
     dt = float(np.median(np.diff(t)))
     measured = float(np.mean(band_rms(u, dt)))
-    return LogDesign(first, second, noise, lead, flown, flown_pred, des, measured, float(t[-1] - t[0]))
+    return LogDesign(first, second, noise, lead, flown, flown_pred, des, measured, float(t[-1] - t[0]),
+                     _fit_drag(cols, idx))
+
+
+def _fit_drag(cols: dict, idx) -> tuple | None:
+    """The disturbance the law cancelled (the observer's state plus any drag modelled: the log's
+    dist_*) regressed on the estimated velocity, with an intercept (a mean wind): its slope is -D.
+    What else moves the disturbance (gusts, a sinusoid at another frequency than the flight's
+    velocity) is uncorrelated with the velocity over a flight and averages out of the slope."""
+    out = []
+    for a in ("x", "y"):
+        if f"dist_{a}_mps2" not in cols or f"est_v{a}_mps" not in cols:
+            return None
+        d, v = _series(cols, f"dist_{a}_mps2", idx), _series(cols, f"est_v{a}_mps", idx)
+        ok = np.isfinite(d) & np.isfinite(v)
+        if ok.sum() < 200 or np.std(v[ok]) < 0.05:  # a hover: no velocity to fit a drag on
+            return None
+        vv = v[ok] - v[ok].mean()
+        out.append(max(0.0, -float(np.dot(vv, d[ok] - d[ok].mean()) / np.dot(vv, vv))))
+    return tuple(out)
 
 
 def flown_axis_gains(cfg) -> D.AxisGains:
@@ -133,6 +153,10 @@ def report(d: LogDesign) -> list[str]:
         f"    inner_loop_lead_s: [{d.lead_s:.2f}, {d.lead_s:.2f}, 0.0]",
         f"    sta_rate_bound_mps3: [{des.sta_rate_bound_mps3:.2f}, {des.sta_rate_bound_mps3:.2f}, 2.0]",
     ]
+    if d.drag_per_s is not None:
+        dx, dy = d.drag_per_s
+        lines.insert(-3, f"drag (the disturbance cancelled against the velocity): {dx:.2f}, {dy:.2f} 1/s on x, y")
+        lines.append(f"    drag_per_s: [{dx:.2f}, {dy:.2f}, 0.0]")
     return lines
 
 

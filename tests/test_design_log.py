@@ -36,12 +36,16 @@ def test_the_log_identifies_the_simulated_inner_loop_and_noise(dirty_log):
     # the describing functions' oscillation of u for the gains that flew, against the log's
     assert abs(d.flown_prediction.u_std_mps2 - d.measured_band_mps2) < 0.35 * d.measured_band_mps2
     assert d.design.feasible and 0.1 < d.design.sta_rate_bound_mps3 < 2.0
+    # the sih airframe's drag, SIH_KDV / SIH_MASS = 1 /s (the observer modelled it in this dry run;
+    # the fit is on the whole disturbance the law cancelled, so it reads the same without the model)
+    assert d.drag_per_s is not None and all(0.75 < x < 1.25 for x in d.drag_per_s), d.drag_per_s
 
 
 def test_design_cli_prints_the_configuration(dirty_log, capsys):
     assert main(["design", "--log", str(dirty_log)]) == 0
     out = capsys.readouterr().out
     assert "inner_loop_lead_s:" in out and "sta_rate_bound_mps3:" in out and "measured" in out
+    assert "drag_per_s: [" in out
 
 
 def test_an_old_log_is_one_line(tmp_path, capsys):
