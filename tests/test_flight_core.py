@@ -101,7 +101,8 @@ def node_flight(tmp_path_factory):
 def _replay(events, node, n=2, campaign_gating_in_fly=False):
     """The recorded flight through the batch's Fleet for n identical vehicles; the setpoints per tick."""
     take_off = next(e for e in events if e[0] == "take_off")
-    cc = with_overrides(CFG.control, limits=replace(CFG.control.limits, tilt_max_deg=np.degrees(take_off[2])))
+    # the node's own control configuration (the dry run gave it the simulated airframe's drag)
+    cc = with_overrides(node.cfg.control, limits=replace(CFG.control.limits, tilt_max_deg=np.degrees(take_off[2])))
     ctrl = build_controller(cc, n, node.controller_name, hover_thrust=take_off[1])
     fleet, rows, fly_ticks = None, [], []
     tile = lambda a: np.repeat(np.asarray(a, float)[None], n, axis=0)  # noqa: E731

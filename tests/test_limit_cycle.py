@@ -103,10 +103,15 @@ SIH_TRUTH_PEAK_RATIO_MAX = 12.0
 def test_no_cycle_behind_the_sih_loop_on_a_perfect_estimate(tmp_path):
     """Without the boundary layer (`sta_boundary_m_s: [0, 0, 0]`) this failed: a 1.8 Hz line at 24x
     the band's median and a tilt p95 1.7x the PID's (6.0 vs 3.5 deg), the square root's infinite
-    slope at sigma = 0 against the loop's second-order phase; with it: 6x and 1.3x (4.7 deg)."""
+    slope at sigma = 0 against the loop's second-order phase; with it: 6x and 1.3x (4.7 deg).
+    Today (seed 0): neither layer nor drag model 13.5x at 1.9 Hz, 5.9 deg (1.69x); the layer alone
+    4.3x, 4.9 deg; the drag model alone 11.3x, 5.0 deg; both (shipped) 9.6x at 1.6 Hz, 4.4 deg
+    (1.26x), u TV 1.2 /s against 1.9 with the layer alone: less in the band, on a lower floor."""
     m = {}
     for name, control in (("pid", ControlConfig()), ("shipped", ControlConfig()),
-                          ("no-layer", ControlConfig(sta_boundary_m_s=(0.0, 0.0, 0.0)))):
+                          # the law the layer was made for: no drag model either (that alone takes the
+                          # line to 11x and the tilt to 1.42x, under the bounds: ControlConfig(sta_boundary_m_s=0))
+                          ("no-layer", ControlConfig(sta_boundary_m_s=(0.0, 0.0, 0.0), drag_per_s=(0.0, 0.0, 0.0)))):
         r = lockstep(replace(CFG, control=control), HELIX, tmp_path / f"{name}.csv",
                      "pid" if name == "pid" else "stsmc", scenario=SIH_TRUTH)
         assert r.exit_code == 0, (name, r.state, r.reason)
