@@ -48,11 +48,14 @@ class ControlConfig:
     # 10-25 % of tracking error for 2-2.6x the control's total variation (the chattering PX4's
     # attitude loop has to follow), measured in control/gains.py.
     cancel_observer_injection: bool = False
-    c1: tuple = (1.5, 1.5, 1.5)
+    c1: tuple = (1.5, 1.5, 3.0)
     # C per axis: the perturbation rate the super-twisting terms are sized for (k1 = 1.5 sqrt(C),
     # k2 = 1.1 C). The paper takes C = L; behind a lagged inner loop and a noisy estimate the cycle's
-    # amplitude grows with C (docs/control-lag.md), so x and y ship lower. None: C = L.
-    sta_rate_bound_mps3: tuple | None = (0.5, 0.5, 2.0)
+    # amplitude grows with C (docs/control-lag.md), so x and y ship lower. z has no attitude loop
+    # behind it and tilts nothing: C 16 and c1 3 hold its sliding variable against PX4's estimate's
+    # vertical wander (0.8 m, 10 s), which C 2 left at 0.2 m/s: its error there 9.8 -> 6.5 cm.
+    # None: C = L.
+    sta_rate_bound_mps3: tuple | None = (0.5, 0.5, 16.0)
     # The inner loop's lag the super-twisting terms look ahead by (control/stsmc.py); 0 on an axis:
     # eq. (28) as the paper has it. PX4's attitude loop: t63 0.15-0.2 s; the thrust is direct.
     inner_loop_lead_s: tuple = (0.15, 0.15, 0.0)
@@ -63,18 +66,26 @@ class ControlConfig:
     # sigma / sqrt(boundary), sign -> sigma / boundary), so their small-signal gain is finite. The
     # square root's infinite slope at 0 is what kept a 1.8 Hz line on the SIH loop with a perfect
     # estimate (docs/control-lag.md, "The boundary layer"); 0: the plain STA.
-    sta_boundary_m_s: tuple = (0.1, 0.1, 0.0)
+    sta_boundary_m_s: tuple = (0.1, 0.1, 0.1)
     # Ceilings per axis for the observer's L and the STA's C while the pose is clean and the
     # observer falls behind (control/adaptation.py): gusts on a motion-capture pose. Equal to L
     # and C (or null): fixed gains. Never above L, C on a pose as noisy as PX4's EKF2.
     adaptive_rate_bound_max_mps3: tuple | None = (8.0, 8.0, 2.0)
-    adaptive_sta_rate_bound_max_mps3: tuple | None = (1.0, 1.0, 2.0)
+    adaptive_sta_rate_bound_max_mps3: tuple | None = (1.0, 1.0, 16.0)
     # The airframe's linear drag per unit mass, 1/s per axis (PX4 SIH: SIH_KDV / SIH_MASS = 1): the
     # observer predicts with it, so it does not have to learn a disturbance that follows the vehicle's
     # own velocity, which put a 1.6 Hz line in the camera dry run (docs/control-lag.md). 0: the drag
     # is left to the disturbance estimate. None (not given): a dry run and a campaign take the
     # simulated airframe's on x, y (with_airframe_drag); a real flight 0 (`clover-stsmc design` fits it).
     drag_per_s: tuple | None = None
+    # The observer's boundary layer (sat(e / eps) in its disturbance channel) on a noisy pose: eps =
+    # this x the innovations' white part, per axis, never below the configured eps (a clean pose
+    # keeps that: control/adaptation.py). 0: the configured eps always.
+    eps_per_white_noise: tuple = (1.0, 1.0, 1.0)
+    # Per axis, m: the least eps the observer's disturbance channel takes (L's own width, a few um,
+    # where this is smaller). z: 2 cm, with which the vertical law's higher C (16) does not chatter
+    # on the rotors' lag (a 1.56 Hz line in the thrust on the clean helix without it).
+    smoothing_min_m: tuple = (0.0, 0.0, 0.02)
     gains: dict = field(default_factory=dict)  # explicit overrides, each (x, y, z)
     limits: LimitsConfig = LimitsConfig()
     pid: PidGains = PidGains()
@@ -98,6 +109,10 @@ class NodeConfig:
     pose_timeout_s: float = 1.0  # older than this: hand over to PX4 (on_pose_loss)
     on_pose_loss: str = "land"  # land (AUTO.LAND) or hold (AUTO.LOITER)
     resync_m: float = 0.25  # innovation beyond which the observer restarts at the measurement
+    # pose mavlink: > 0 blends LOCAL_POSITION_NED's position with its own velocity, a complementary
+    # filter crossing over here (rad/s; node/pose.py VelocityBlend); 0: the position as published.
+    # The log's meas_* and the tracking score keep the published position either way.
+    pose_velocity_blend_rad_s: float = 1.0
     # Oscillation failsafe (oscillation.py): a tilt setpoint whose 0.5-3 Hz RMS stays above this for 2 s
     # backs the super-twisting gains off, 3 s more hands over to AUTO.LOITER. 0 turns it off.
     oscillation_tilt_rms_deg: float = 7.0
@@ -179,6 +194,7 @@ def parse_node(f: Fields) -> NodeConfig:
         pose_timeout_s=f.number("pose_timeout_s", d.pose_timeout_s, 0.05, 30.0),
         on_pose_loss=f.choice("on_pose_loss", d.on_pose_loss, ("land", "hold")),
         resync_m=f.number("resync_m", d.resync_m, 0.02, 100.0),
+        pose_velocity_blend_rad_s=f.number("pose_velocity_blend_rad_s", d.pose_velocity_blend_rad_s, 0.0, 1000.0),
         oscillation_tilt_rms_deg=f.number("oscillation_tilt_rms_deg", d.oscillation_tilt_rms_deg, 0.0, 90.0),
         heartbeat_timeout_s=f.number("heartbeat_timeout_s", d.heartbeat_timeout_s, 0.5, 30.0),
         preflight_timeout_s=f.number("preflight_timeout_s", d.preflight_timeout_s, 1.0, 600.0),
@@ -233,6 +249,8 @@ def parse_control(f: Fields) -> ControlConfig:
         inner_loop_lead_s=f.vector3("inner_loop_lead_s", d.inner_loop_lead_s, 0, 1),
         sta_linear_beta=f.vector3("sta_linear_beta", d.sta_linear_beta, 0, 100),
         sta_boundary_m_s=f.vector3("sta_boundary_m_s", d.sta_boundary_m_s, 0, 10),
+        eps_per_white_noise=f.vector3("eps_per_white_noise", d.eps_per_white_noise, 0, 10),
+        smoothing_min_m=f.vector3("smoothing_min_m", d.smoothing_min_m, 0, 1),
         drag_per_s=(None if not f.has("drag_per_s") or f.raw("drag_per_s") is None
                     else f.vector3("drag_per_s", (0.0, 0.0, 0.0), 0, 100)),
         adaptive_rate_bound_max_mps3=_optional_vector3(f, "adaptive_rate_bound_max_mps3", d.adaptive_rate_bound_max_mps3),
@@ -282,10 +300,12 @@ def load_config(path: str | Path | None) -> Config:
 
 def paper_design(cfg: ControlConfig) -> ControlConfig:
     """The paper's own law: C = L, no lead, no linear terms, no boundary layer (its simulation has no
-    inner-loop lag)."""
+    inner-loop lag), one c1 on every axis, the observer's eps L's own (no floor, not sized to a
+    noise) and no drag model."""
     return replace(cfg, sta_rate_bound_mps3=None, inner_loop_lead_s=(0.0, 0.0, 0.0), sta_linear_beta=(0.0, 0.0, 0.0),
                    sta_boundary_m_s=(0.0, 0.0, 0.0), adaptive_rate_bound_max_mps3=None,
-                   adaptive_sta_rate_bound_max_mps3=None)
+                   adaptive_sta_rate_bound_max_mps3=None, c1=(cfg.c1[0],) * 3, smoothing_min_m=(0.0, 0.0, 0.0),
+                   eps_per_white_noise=(0.0, 0.0, 0.0), drag_per_s=(0.0, 0.0, 0.0))
 
 
 def with_overrides(cfg: ControlConfig, **kw) -> ControlConfig:
@@ -297,6 +317,8 @@ def observer_gains(cfg: ControlConfig, n: int = 1) -> ObserverGains:
     L = cfg.disturbance_rate_bound_mps3
     l1, l2, l3 = levant_observer_gains(L)
     eps = smoothing_width_m(L, cfg.dt_s, cfg.position_noise_m) if cfg.smoothing == "sat" else 0.0
+    if cfg.smoothing == "sat":
+        eps = np.maximum(eps, np.asarray(cfg.smoothing_min_m, float))
     g = cfg.gains
     return ObserverGains.make(
         g.get("lambda1", l1), g.get("lambda2", l2), g.get("lambda3", l3),
@@ -314,7 +336,7 @@ def stsmc_gains(cfg: ControlConfig, n: int = 1) -> StsmcGains:
                            cfg.inner_loop_lead_s, cfg.sta_linear_beta, n=n)
 
 
-def adaptation_ceilings(cfg: ControlConfig, n: int = 1, L=None, C=None):
+def adaptation_ceilings(cfg: ControlConfig, n: int = 1, L=None, C=None, eps_m=None):
     """control/adaptation.py's ceilings over cfg's L and C (or the L and C given, (n, 3): a
     campaign's drawn ones), or None: no ceiling given, or gains set explicitly (an explicit k1 or
     lambda means those gains, not a range)."""
@@ -328,7 +350,10 @@ def adaptation_ceilings(cfg: ControlConfig, n: int = 1, L=None, C=None):
         C = L if cfg.sta_rate_bound_mps3 is None else np.asarray(cfg.sta_rate_bound_mps3, float)
     L_max = L if cfg.adaptive_rate_bound_max_mps3 is None else cfg.adaptive_rate_bound_max_mps3
     C_max = C if cfg.adaptive_sta_rate_bound_max_mps3 is None else cfg.adaptive_sta_rate_bound_max_mps3
-    c = Ceilings.make(L, L_max, C, C_max, n)
+    if eps_m is None:
+        eps_m = observer_gains(cfg, n).eps_m
+    c = Ceilings.make(L, L_max, C, C_max, n, eps_base=eps_m,
+                      eps_per_white=cfg.eps_per_white_noise if cfg.smoothing == "sat" else 0.0)
     return c if c.active else None
 
 

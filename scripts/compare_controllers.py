@@ -67,16 +67,26 @@ GAIN_SETS = {
     "C0.25-c1": {"C": [0.25, 0.25, 2.0], "c1": [1.0, 1.0, 1.5]},
     "C0.25-L1": {"C": [0.25, 0.25, 2.0], "L": [1.0, 1.0, 2.0]},
     "L1": {"L": [1.0, 1.0, 2.0]},
-    # the observer predicting with the airframe's linear drag (SIH: 1/s): on x, y; on all three
+    # the observer predicting with the airframe's linear drag (SIH: 1/s) on x, y and on z too
     "drag1": {"drag": [1.0, 1.0, 0.0]},
     "drag1z": {"drag": [1.0, 1.0, 1.0]},
-    "nodrag": {"drag": [0.0, 0.0, 0.0]},
-    "shipped": None,  # no --config: whatever config.py ships (C 0.5, lead 0.15 s, beta 2, layer 0.1 m/s on x, y, L adapted 2-8)
+    # issue 12's last pass, one part at a time: the law before it (no drag model, no blend, z as x, y
+    # were, the observer's eps fixed), then each part added; the last is the shipped law
+    "before-drag": {"drag": [0.0, 0.0, 0.0], "vblend": 0.0, "c1": [1.5, 1.5, 1.5], "C": [0.5, 0.5, 2.0],
+                    "adaptC": [1.0, 1.0, 2.0], "boundary": [0.1, 0.1, 0.0], "epsw": [0, 0, 0], "epsmin": [0, 0, 0]},
+    "+drag": {"drag": None, "vblend": 0.0, "c1": [1.5, 1.5, 1.5], "C": [0.5, 0.5, 2.0],
+              "adaptC": [1.0, 1.0, 2.0], "boundary": [0.1, 0.1, 0.0], "epsw": [0, 0, 0], "epsmin": [0, 0, 0]},
+    "+blend": {"drag": None, "vblend": 1.0, "c1": [1.5, 1.5, 1.5], "C": [0.5, 0.5, 2.0],
+               "adaptC": [1.0, 1.0, 2.0], "boundary": [0.1, 0.1, 0.0], "epsw": [0, 0, 0], "epsmin": [0, 0, 0]},
+    "+z": {"epsw": [0, 0, 0]},  # the shipped law but the observer's eps fixed
+    "shipped": None,  # no --config: whatever config.py ships (docs/control-lag.md, "The shipped law")
 }
 # set keys outside control.gains
 CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3", "c1": "c1", "beta": "sta_linear_beta",
                 "C": "sta_rate_bound_mps3", "adaptL": "adaptive_rate_bound_max_mps3",
-                "adaptC": "adaptive_sta_rate_bound_max_mps3", "drag": "drag_per_s"}
+                "adaptC": "adaptive_sta_rate_bound_max_mps3", "drag": "drag_per_s", "boundary": "sta_boundary_m_s",
+                "epsw": "eps_per_white_noise", "epsmin": "smoothing_min_m"}
+NODE_KEYS = {"vblend": "pose_velocity_blend_rad_s"}  # set keys under node:
 WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=(1.0, 1.0, 0.5))  # issue 12's per-axis std
 CASES = {
     # name: (scenario, pose, CLI flags)
@@ -109,10 +119,14 @@ def fly_one(case: str, controller: str, gains: str | None, seed: int, out: Path,
         cfg_path = out / f"gains-{gains}.yaml"
         if not cfg_path.exists():
             g = GAIN_SETS[gains]
-            cfg_path.write_text("control:\n" + "".join(f"  {CONTROL_KEYS[k]}: {'null' if v is None else v}\n"
-                                                       for k, v in g.items() if k in CONTROL_KEYS)
-                                + ("  gains:\n" if any(k not in CONTROL_KEYS for k in g) else "")
-                                + "".join(f"    {k}: {v}\n" for k, v in g.items() if k not in CONTROL_KEYS))
+            ctl = {k: v for k, v in g.items() if k not in NODE_KEYS}
+            node = {NODE_KEYS[k]: v for k, v in g.items() if k in NODE_KEYS}
+            cfg_path.write_text(("control:\n" if ctl else "")
+                                + "".join(f"  {CONTROL_KEYS[k]}: {'null' if v is None else v}\n"
+                                          for k, v in ctl.items() if k in CONTROL_KEYS)
+                                + ("  gains:\n" if any(k not in CONTROL_KEYS for k in ctl) else "")
+                                + "".join(f"    {k}: {v}\n" for k, v in ctl.items() if k not in CONTROL_KEYS)
+                                + ("node:\n" if node else "") + "".join(f"  {k}: {v}\n" for k, v in node.items()))
     cfg = load_config(cfg_path)
     cfg = replace(cfg, node=replace(cfg.node, pose=pose))
     if not failsafe:  # the gains as they are, not as the node's oscillation failsafe backs them off

@@ -168,5 +168,6 @@ def test_real_world_campaign_at_ci_size(tmp_path):
     assert best is not None
     (tmp_path / "tuned.yaml").write_text(tuned_config_text(best, c))
     cc = load_config(tmp_path / "tuned.yaml").control
-    assert cc.sta_rate_bound_mps3 == pytest.approx((best["gains"]["C"], best["gains"]["C"], 2.0))
+    z = ControlConfig().sta_rate_bound_mps3[2]  # the grid draws C on x, y; z stays the shipped one
+    assert cc.sta_rate_bound_mps3 == pytest.approx((best["gains"]["C"], best["gains"]["C"], z))
     assert cc.inner_loop_lead_s == pytest.approx((0.15, 0.15, 0.0))

@@ -26,7 +26,10 @@ THRESHOLD_DEG = NodeConfig().oscillation_tilt_rms_deg
 def fly(tmp_path, name, L=2.0, scenario=DIRTY, failsafe=True):
     """L: the paper's law (C = L, no lead, no linear terms) for that bound, which limit-cycles on the
     dirty sitl; None: the shipped law."""
-    node = NodeConfig(pose="mavlink", oscillation_tilt_rms_deg=THRESHOLD_DEG if failsafe else 0.0)
+    # PX4's position as published (no velocity blend: the node the field flew), whose noise keeps the
+    # paper's law cycling; blended, its band RMS dips under the limit between bursts
+    node = NodeConfig(pose="mavlink", oscillation_tilt_rms_deg=THRESHOLD_DEG if failsafe else 0.0,
+                      pose_velocity_blend_rad_s=0.0)
     control = ControlConfig() if L is None else with_overrides(paper_design(ControlConfig()),
                                                                 disturbance_rate_bound_mps3=(L, L, L))
     cfg = replace(Config(node=node), control=control)

@@ -46,7 +46,9 @@ def test_every_flight_has_its_oscillation_figures(flown):
     print({k: (calm[k], hot[k]) for k in ("tilt_p95_deg", "median_tv", "peak_ratio", "peak_hz", "p95_cm")},
           rows[("pid", None)]["tilt_p95_deg"])
     # super-twisting gains for 128x the rate: a limit cycle at the tilt limit, with a line in the band
-    assert hot["tilt_p95_deg"] > 3 * calm["tilt_p95_deg"] and hot["median_tv"] > 5 * calm["median_tv"]
+    # (TV 4x, not 5x since the vertical law of issue 12's last pass: its thrust's noise moves the calm
+    # flights' horizontal acceleration too, calm TV 37 -> 48 /s on this lead-less law, hot 194 -> 217)
+    assert hot["tilt_p95_deg"] > 3 * calm["tilt_p95_deg"] and hot["median_tv"] > 4 * calm["median_tv"]
     assert hot["peak_ratio"] > 10
     text = summary_table(list(rows.values()))
     assert "tilt95" in text and f"{hot['tilt_p95_deg']:.1f}deg" in text and f"{hot['peak_hz']:.2f}Hz" in text
@@ -102,7 +104,7 @@ def test_tune_bounds_from_the_file_and_the_command_line(flown, tmp_path, capsys)
     assert main(["campaign", str(tmp_path / "c.yaml"), "--out", str(out), "--quiet", "--tune",
                  "--tilt-p95-max", "90"]) == 0
     said = capsys.readouterr().out
-    assert "sta_rate_bound_mps3: [0.25, 0.25, 2]\n" in (out / "tuned.yaml").read_text() and "tilt p95" in said
+    assert "sta_rate_bound_mps3: [0.25, 0.25, 16]\n" in (out / "tuned.yaml").read_text() and "tilt p95" in said
     (tmp_path / "bad.yaml").write_text(CAMPAIGN + "peak_ratio_max: 0.5\n")
     with pytest.raises(ConfigError):
         load_campaign(tmp_path / "bad.yaml")

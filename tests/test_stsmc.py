@@ -57,7 +57,10 @@ def test_altitude_converges_with_hover_throttle_20_percent_off(hover_error):
     res = paper.run(paper.PaperScenario(hover_error=hover_error), ControlConfig())
     z_err = np.abs(res.pos_m[:, 2] - res.ref_pos_m[:, 2])
     assert z_err.max() < 0.5
-    assert z_err[res.t_s >= 10.0].max() < 1e-3
+    # Within 5 mm: the shipped law's 2 cm sat() floor on z (smoothing_min_m, for the rotors' lag on
+    # a real loop) makes the z observer a linear channel there; the paper's law (paper_design) holds
+    # the noiseless helix to a millimetre (test_paper_helix_at_100hz_tracks_to_a_millimetre).
+    assert z_err[res.t_s >= 10.0].max() < 5e-3
     # The observer found the thrust-map error: about 1/6 of g along z.
     late = res.t_s >= 10.0
     xi_z = res.dist_est_mps2[late, 2] - SCENARIO.disturbance.at(res.t_s[late])[:, 2]

@@ -137,7 +137,7 @@ def _controller(cfg: ControlConfig, name: str, fs: FlightSet, hover_believed: np
                              sg.injection, pick_xy("lead_s", sg.lead_s), pick_xy("beta", sg.beta), n=n)
         new = StsmcController(og, sg, ctrl.limits)
         if ctrl.ceilings is not None:  # the same ceilings over the drawn L and C
-            new.ceilings = adaptation_ceilings(cfg, n, L3, C3)
+            new.ceilings = adaptation_ceilings(cfg, n, L3, C3, og.eps_m)
         return new
     return type(ctrl)(og, ctrl.gains, ctrl.limits)
 

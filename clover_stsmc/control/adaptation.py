@@ -17,6 +17,15 @@ L is by definition a bound on the disturbance's rate (gains.py). So it is measur
   (a calm clean helix flies as with fixed L: the same RMS and tilt to 0.1; issue 12's wind helix,
   gusts of 1 m/s std, holds 3-5 m/s^3: L at its ceiling).
 
+* on a noisy pose the observer's boundary layer eps (sat(e / eps) in its disturbance channel, the
+  sign function's width) is sized to the noise: eps = eps_per_white x the white part, never below
+  the configured eps. Inside a layer wider than the noise the channel is linear and its gain is the
+  layer's, where a sign function dithered by the noise is a linear channel whose gain the noise
+  sets (about lambda3 / sigma) and whose output carries it into the tilt. On PX4's EKF2 (white
+  8.5-9.3 mm; eps_per_white 1: eps the noise's own std): dirty tilt 9.0 -> 7.0 deg, under the
+  paper's disturbance the RMS 9.5 -> 11.6 cm (docs/control-lag.md). A clean pose keeps its
+  configured eps: 1 cm fixed took issue 12's wind helix from 5.6 to 15.1 cm.
+
 Like Shtessel, Taleb and Plestan's adaptive super-twisting (Automatica 48(5), 2012) the gains rise
 fast and fall slowly; unlike it the variable is the quantity L bounds, so there is no threshold on
 the sliding variable to choose against the noise. The STA's C follows at the same fraction of its
@@ -38,6 +47,7 @@ WHITE_START_M = 10e-3  # where it starts: noisy (the EKF2 figure) until the inno
 RATE_TAU_S = 0.5  # the disturbance estimate's rate, low-passed over this
 RATE_MARGIN = 3.5  # L wanted = this x the rate seen (Levant's L bounds the rate; the estimate lags it)
 FALL_S = 10.0  # the rate held decays over this: a gust's L stays for the next one
+EPS_STEP_M = 0.5e-3  # the noise-sized eps in steps of this (a step rewrites the gains, as the level's)
 LEVEL_STEPS = 32  # the level in steps of 1/32 (L by 4.4 % at a 4x ceiling): the gains are rewritten
 # only when a step is crossed, not at every pose (a campaign's N = 1000 paid 6 % of its tick for it)
 
@@ -50,16 +60,22 @@ class Ceilings:
     L_base: np.ndarray
     L_ratio: np.ndarray
     C_ratio: np.ndarray
-    active: bool = False  # any ceiling above its gain (read every tick: kept, not recomputed)
+    active: bool = False  # anything to adapt (read every tick: kept, not recomputed)
+    eps_base: np.ndarray | None = None  # the configured eps (N, 3), the floor of the noise-sized one
+    eps_per_white: np.ndarray | None = None  # (N, 3); 0: eps stays the configured one
 
     @staticmethod
-    def make(L_base, L_max, C_base, C_max, n: int = 1) -> "Ceilings":
+    def make(L_base, L_max, C_base, C_max, n: int = 1, eps_base=0.0, eps_per_white=0.0) -> "Ceilings":
+        def per_axis(x):
+            return np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), (n, 3)))
+
         def ratio(hi, lo):
-            r = np.asarray(hi, float) / np.asarray(lo, float)
-            return np.ascontiguousarray(np.broadcast_to(np.maximum(r, 1.0), (n, 3)))
-        L = np.ascontiguousarray(np.broadcast_to(np.asarray(L_base, float), (n, 3)))
+            return per_axis(np.maximum(np.asarray(hi, float) / np.asarray(lo, float), 1.0))
+        L = per_axis(L_base)
         Lr, Cr = ratio(L_max, L_base), ratio(C_max, C_base)
-        return Ceilings(L, Lr, Cr, bool(np.any(Lr > 1.0) or np.any(Cr > 1.0)))
+        ew = per_axis(eps_per_white)
+        return Ceilings(L, Lr, Cr, bool(np.any(Lr > 1.0) or np.any(Cr > 1.0) or np.any(ew > 0.0)),
+                        per_axis(eps_base), ew)
 
 
 @dataclass
@@ -73,6 +89,7 @@ class State:
     rate_held_mps3: np.ndarray  # its magnitude, peak-held with a slow decay
     level: np.ndarray  # log(L / L_base) / log(L_max / L_base), in [0, 1]
     last_t_s: np.ndarray  # (N,) time of the last committed measurement (nan: none yet)
+    eps_m: np.ndarray = None  # the noise-sized eps wanted (0 on a clean pose), in steps of EPS_STEP_M
     changed: bool = True  # the level moved since the gains were last written (the caller clears it)
 
     @staticmethod
@@ -80,7 +97,7 @@ class State:
         z = np.zeros((n, 3))
         # Pessimistic start: noisy until the innovations have shown otherwise.
         return State(z.copy(), np.full((n, 3), WHITE_START_M ** 2), z.copy(), z.copy(), z.copy(), z.copy(),
-                     np.full(n, np.nan))
+                     np.full(n, np.nan), z.copy())
 
 
 def step(st: State, innov_m, dist_mps2, committed, t_s, flying, ceilings: Ceilings) -> State:
@@ -90,14 +107,15 @@ def step(st: State, innov_m, dist_mps2, committed, t_s, flying, ceilings: Ceilin
     t = np.broadcast_to(np.asarray(t_s, float), committed.shape)
     if _step(st.prev_innov_m, st.white_var_m2, st.prev_dist_mps2, st.rate_lp_mps3, st.rate_held_mps3, st.level,
              st.last_t_s, np.ascontiguousarray(innov_m), np.ascontiguousarray(dist_mps2), committed,
-             np.ascontiguousarray(t), np.ascontiguousarray(flying), ceilings.L_base, ceilings.L_ratio):
+             np.ascontiguousarray(t), np.ascontiguousarray(flying), ceilings.L_base, ceilings.L_ratio,
+             st.eps_m, ceilings.eps_per_white):
         st.changed = True
     return st
 
 
 @njit(_nrt=False)
 def _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, innov, dist, committed, t, flying,
-          L_base, L_ratio):
+          L_base, L_ratio, eps, eps_per_white):
     """step's arithmetic per vehicle and axis (a campaign's N = 1000 in numpy calls cost 12-15 % of
     its whole tick). Returns True when a level moved."""
     changed = False
@@ -129,6 +147,12 @@ def _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, i
             if new != level[i, j]:
                 level[i, j] = new
                 changed = True
+            e = 0.0
+            if eps_per_white[i, j] > 0.0 and white_var[i, j] >= clean_var:
+                e = math.floor(eps_per_white[i, j] * math.sqrt(white_var[i, j]) / EPS_STEP_M + 0.5) * EPS_STEP_M
+            if e != eps[i, j]:
+                eps[i, j] = e
+                changed = True
             prev_innov[i, j] = innov[i, j]
             prev_dist[i, j] = dist[i, j]
         last_t[i] = t[i]
@@ -141,13 +165,15 @@ def scales(level, ceilings: Ceilings) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(_nrt=False)
-def apply_level(obs_block, sta_block, obs_base, sta_base, level, L_ratio, C_ratio) -> None:
+def apply_level(obs_block, sta_block, obs_base, sta_base, level, L_ratio, C_ratio, eps_base, eps) -> None:
     """Write the gains for the level into the controller's blocks (gains.Record: rows lambda1,
-    lambda2, lambda3, ... and c1, k1, k2, ...), in place, from their unadapted values: L and C
+    lambda2, lambda3, eps_m, ... and c1, k1, k2, ...), in place, from their unadapted values: L and C
     scale by their ceiling ratios to the power level, Levant's gains as L^(1/3), L^(2/3), L, the
-    STA's as sqrt(C), C. A negative level undoes a level: the unadapted gains from adapted ones."""
+    STA's as sqrt(C), C; eps is the larger of the configured and the noise-sized one. A negative level
+    undoes a level: the unadapted gains from adapted ones (eps: pass zeros, the configured one)."""
     for i in range(level.shape[0]):
         for j in range(3):
+            obs_block[3, i, j] = max(eps_base[i, j], eps[i, j])
             lv = level[i, j]
             Ls = L_ratio[i, j] ** lv
             Cs = C_ratio[i, j] ** lv

@@ -154,11 +154,12 @@ def _adapt_gains(core: Core, ctrl) -> None:
         obs, sta = ctrl._obs_gains, ctrl._gains
         base_o, base_s = obs.copy(), sta.copy()
         if core.adapt_ctrl is not None:
-            ADAPT.apply_level(base_o, base_s, obs, sta, -core.adapt_level, ceil.L_ratio, ceil.C_ratio)
+            ADAPT.apply_level(base_o, base_s, obs, sta, -core.adapt_level, ceil.L_ratio, ceil.C_ratio,
+                              ceil.eps_base, np.zeros_like(ceil.eps_base))
         core.adapt_base, core.adapt_ctrl = (base_o, base_s), ctrl
     core.adapt_level = core.adapt.level.copy()
     ADAPT.apply_level(ctrl._obs_gains, ctrl._gains, core.adapt_base[0], core.adapt_base[1], core.adapt_level,
-                      ceil.L_ratio, ceil.C_ratio)
+                      ceil.L_ratio, ceil.C_ratio, ceil.eps_base, core.adapt.eps_m)
 
 
 def take_off_from(core: Core, ctrl) -> Core:
@@ -423,9 +424,11 @@ def _vec(x, n: int, dtype) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------- shell
-def measure(core: Core, gains: ObserverGains, t_s, pos_ned_m, valid, frozen, p: Params) -> Core:
+def measure(core: Core, gains: ObserverGains, t_s, pos_ned_m, valid, frozen, p: Params, raw_offset_m=None) -> Core:
     """Commit at most one measurement per vehicle: capture times (N,), positions (N, 3), valid (N,)
-    bool; a stamp not newer than the vehicle's last is ignored."""
+    bool; a stamp not newer than the vehicle's last is ignored. raw_offset_m (N, 3) or None: the pose
+    as published minus pos_ned_m when the pose source filtered it (MavlinkPose's velocity blend): the
+    adaptation's clean-pose test then sees the published pose's white part, not the filter's."""
     n = core.n
     committed = np.zeros(n, dtype=np.bool_)
     _measure(_vec(t_s, n, np.float64), np.ascontiguousarray(pos_ned_m, dtype=float),
@@ -437,7 +440,8 @@ def measure(core: Core, gains: ObserverGains, t_s, pos_ned_m, valid, frozen, p: 
         # moves both; with the drag modelled the state alone moves less and L would rise less.
         drag = gains.drag_per_s
         dist = core.prior[2] - drag * core.prior[1] if np.any(drag) else core.prior[2]
-        ADAPT.step(core.adapt, core.gate_innov_m, dist, committed, _vec(t_s, n, np.float64),
+        innov = core.gate_innov_m if raw_offset_m is None else core.gate_innov_m + raw_offset_m
+        ADAPT.step(core.adapt, innov, dist, committed, _vec(t_s, n, np.float64),
                    ~_vec(frozen, n, np.bool_), core.adapt_ceilings)
     return core
 

@@ -131,6 +131,7 @@ class Node:
         self._last_emergency = ""
         self.last_sp = None
         self.errors_m: list[float] = []
+        self.published_offset_m = np.zeros(3)  # the last committed pose as published minus as filtered
         self.stats = LoopStats(1.0 / cfg.control.rate_hz)
         self.row: dict = {}
         # The oscillation failsafe: the detector is O(1) a tick, fed in FLY only; the FLY series
@@ -253,9 +254,16 @@ class Node:
             else:
                 if frozen is None:
                     frozen = np.array([self._frozen()])
-                FC.measure(self.core, self.ctrl.observer_gains, m.t_s, np.array([m.pos_ned_m], dtype=float), _ONE,
-                           frozen, self.fc_params)
-            self.row.update({f"meas_{a}_m": v for a, v in zip("xyz", m.pos_ned_m)})
+                pos = np.array([m.pos_ned_m], dtype=float)
+                if m.raw_ned_m is None:
+                    FC.measure(self.core, self.ctrl.observer_gains, m.t_s, pos, _ONE, frozen, self.fc_params)
+                else:  # a filtered pose (the velocity blend): the adaptation's clean-pose test on the published one
+                    FC.measure(self.core, self.ctrl.observer_gains, m.t_s, pos, _ONE, frozen, self.fc_params,
+                               raw_offset_m=np.array([m.raw_ned_m], dtype=float) - pos)
+            if m.raw_ned_m is not None and self.core.last_meas_t_s[0] == m.t_s:  # committed
+                # the tracking score on the position as published, not on the node's filtering of it
+                self.published_offset_m = np.subtract(m.raw_ned_m, m.pos_ned_m)
+            self.row.update({f"meas_{a}_m": v for a, v in zip("xyz", m.published_ned_m)})  # as published
         if self.resyncs:
             self.row["resyncs"] = self.resyncs
 
@@ -610,7 +618,8 @@ class Node:
                                      f"{np.round(est.pos_m[0], 3).tolist()} m)")
         self._send(now, out.q[0], thrust)
         if self.state == FLY:
-            self.errors_m.append(float(np.linalg.norm(self.core.anchor_meas_m[0] - ref_s.pos_m)))
+            given = self.core.anchor_meas_m[0] + self.published_offset_m  # the pose as published
+            self.errors_m.append(float(np.linalg.norm(given - ref_s.pos_m)))
         self._log_control(ref_s, out, thrust)
 
     def _log_control(self, ref_s, out: FC.Output, thrust: float):

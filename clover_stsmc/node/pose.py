@@ -1,6 +1,7 @@
 """Pose sources behind one small interface: timestamped positions in NED, never velocities.
 
-* ``mavlink``: PX4's LOCAL_POSITION_NED (motion capture or EKF position);
+* ``mavlink``: PX4's LOCAL_POSITION_NED (motion capture or EKF position), optionally its position
+  blended with the message's own velocity (``VelocityBlend``, node.pose_velocity_blend_rad_s);
 * ``sitl``: the simulated autopilot's ground truth (its JSON channel), with
   configurable noise, latency and rate, for dry runs;
 * ``aruco``: the downward camera over a marker map (``ArucoPose``).
@@ -30,6 +31,52 @@ class PoseMeasurement:
     t_s: float  # capture time, node clock
     pos_ned_m: tuple
     yaw_rad: float = math.nan
+    # The position as published when pos_ned_m is a filtered one (MavlinkPose's velocity blend): the
+    # flight log and the tracking score keep this one, the observer takes pos_ned_m. None: the same.
+    raw_ned_m: tuple | None = None
+
+    @property
+    def published_ned_m(self) -> tuple:
+        return self.pos_ned_m if self.raw_ned_m is None else self.raw_ned_m
+
+
+class VelocityBlend:
+    """A complementary filter of a position with a velocity from the same estimator, crossing over at
+    `crossover_rad_s`: below it the position, above it the integrated velocity (trapezoid between
+    samples). EKF2 publishes position and velocity from one output predictor, so their slow errors
+    agree (the velocity's is the position's derivative) and the blend neither lags a motion nor moves
+    the slow error; what it takes out is the position's white part (about 7 mm at 50 Hz on PX4 SIH),
+    whose part above the crossover the observer would otherwise see. t_s is the estimator's own
+    stamp; a gap longer than `max_gap_s`, a stamp older than the last (a reboot) or a non-finite
+    velocity restarts it at the position."""
+
+    def __init__(self, crossover_rad_s: float, max_gap_s: float = 0.5):
+        if not crossover_rad_s > 0.0:
+            raise ValueError("the crossover must be > 0 rad/s")
+        self.crossover_rad_s, self.max_gap_s = float(crossover_rad_s), float(max_gap_s)
+        self._state = None  # (t, filtered position (3,), last velocity (3,))
+
+    def reset(self):
+        self._state = None
+
+    def __call__(self, t_s: float, pos, vel) -> tuple:
+        pos = tuple(float(x) for x in pos)
+        if not all(math.isfinite(x) and abs(x) < 1e3 for x in vel):
+            self._state = None
+            return pos
+        vel = tuple(float(x) for x in vel)
+        if self._state is not None and t_s == self._state[0]:
+            return self._state[1]  # the same estimate again
+        if self._state is None or not 0.0 < t_s - self._state[0] <= self.max_gap_s:
+            self._state = (t_s, pos, vel)
+            return pos
+        t0, q, v0 = self._state
+        dt = t_s - t0
+        k = 1.0 - math.exp(-self.crossover_rad_s * dt)
+        q = tuple(qi + 0.5 * dt * (a + b) for qi, a, b in zip(q, v0, vel))  # the velocity integrated
+        q = tuple(qi + k * (pi - qi) for qi, pi in zip(q, pos))  # pulled towards the position
+        self._state = (t_s, q, vel)
+        return q
 
 
 class PoseSource(Protocol):
@@ -42,19 +89,27 @@ class PoseSource(Protocol):
 
 
 class MavlinkPose:
-    """LOCAL_POSITION_NED from PX4, stamped on arrival (PX4 publishes its newest estimate)."""
+    """LOCAL_POSITION_NED from PX4, stamped on arrival (PX4 publishes its newest estimate).
+    velocity_blend_rad_s > 0: the position blended with the message's velocity (VelocityBlend)."""
 
     name = "mavlink"
 
-    def __init__(self, link):
+    def __init__(self, link, velocity_blend_rad_s: float = 0.0):
         self._new: list[PoseMeasurement] = []
+        self.blend = VelocityBlend(velocity_blend_rad_s) if velocity_blend_rad_s > 0.0 else None
         link.listen(self._on_message, ("LOCAL_POSITION_NED",))
 
     def _on_message(self, msg, now: float):
         if msg.get_type() == "LOCAL_POSITION_NED":
             p = (msg.x, msg.y, msg.z)
             if all(math.isfinite(v) and abs(v) < 1e4 for v in p):
-                self._new.append(PoseMeasurement(now, p))
+                if self.blend is None:
+                    self._new.append(PoseMeasurement(now, p))
+                else:
+                    # the filter steps on PX4's own stamps (two messages can arrive in one tick)
+                    t_src = getattr(msg, "time_boot_ms", None)
+                    t_src = now if t_src is None else 1e-3 * t_src
+                    self._new.append(PoseMeasurement(now, self.blend(t_src, p, (msg.vx, msg.vy, msg.vz)), raw_ned_m=p))
 
     def poll(self, now: float) -> list[PoseMeasurement]:
         out, self._new = self._new, []

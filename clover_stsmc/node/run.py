@@ -90,7 +90,7 @@ class UdpPorts:
 def make_pose(cfg: Config, link: Link, truth_port: int | None, clock=None, camera_spec: str | None = None):
     kind = cfg.node.pose
     if kind == "mavlink":
-        return MavlinkPose(link)
+        return MavlinkPose(link, cfg.node.pose_velocity_blend_rad_s)
     if kind == "aruco":
         from .pose import build_aruco_pose
 
