@@ -1,16 +1,16 @@
 """Issue 12, reproduced and fixed. On a simulated PX4 as dirty as the real one (EKF2-like estimate in
 LOCAL_POSITION_NED, the SIH quad and its inner loop) the super-twisting loop with the paper's law
-(C = L = 2, the defaults before issue 12) limit-cycles like it did on a real PX4 v1.15.4 SIH, while
-PX4's own PID on the same run does not; the shipped law (the STA looking one inner-loop lag ahead,
-C = 0.5 on x and y, linear terms beyond the crossover) does not.
-
+(C = L = 2, the defaults before issue 12, flown by the node as the field flew it: PX4's position as
+published) limit-cycles like it did on a real PX4 v1.15.4 SIH, while PX4's own PID on the same run
+does not; the shipped law does not.
 `limit_cycle_violations` states issue 12's property; the paper's law must violate it by a wide
 margin (if it stops doing so, the simulator has gone clean and the fix's test proves nothing). The
-shipped law tracks better than half the PID's error, with its tilt held to 2.5x the PID's (measured
-2.0x: the issue's 1.5x is not met, docs/control-lag.md says why) and its 0.5-3 Hz line to under a third
-of the paper's law's (measured 17x against 91x; the PID's own is 10x, the issue's 3x is not met).
+shipped law tracks better than half the PID's error and holds the issue's tilt bound, 1.5x the
+PID's (measured 1.46x on this seed: 7.5 against 5.1 deg); its 0.5-3 Hz line is held to under a
+third of the paper's law's and to 5x (measured 3.4x, the issue's 3x not met; the PID's own 2.1x).
 Before the fix the shipped defaults were the paper's law, so `test_the_shipped_law_does_not_limit_cycle`
-failed (3.4x the tilt, the 91x line at 1.0 Hz).
+failed (3.4x the tilt, the 91x line at 1.0 Hz); before issue 12's last pass (no drag model, no
+velocity blend, the observer's eps fixed) the shipped law's tilt was 2.0x, over the 1.5x bound.
 """
 
 from dataclasses import replace
@@ -30,15 +30,17 @@ DIRTY = Scenario(airframe="sih", estimator=MODELS["px4-sih"])
 # The node flies on what PX4 publishes, as on the real vehicle; the oscillation failsafe off, since
 # this measures the controller itself (tests/test_oscillation_failsafe.py flies the failsafe).
 CFG = Config(node=NodeConfig(pose="mavlink", oscillation_tilt_rms_deg=0.0))
-LAWS = {
-    "paper-L2": with_overrides(paper_design(ControlConfig()), disturbance_rate_bound_mps3=(2.0, 2.0, 2.0)),
-    "shipped": ControlConfig(),
+LAWS = {  # (control, node overrides)
+    "paper-L2": (with_overrides(paper_design(ControlConfig()), disturbance_rate_bound_mps3=(2.0, 2.0, 2.0)),
+                 {"pose_velocity_blend_rad_s": 0.0}),
+    "shipped": (ControlConfig(), {}),
 }
 
 TILT_RATIO_MAX = 1.5  # issue 12: stsmc tilt-setpoint p95 <= 1.5x PID's on the same run
 PEAK_RATIO_MAX = 3.0  # no line in u between 0.5 and 3 Hz above 3x the band's median level
-SHIPPED_TILT_RATIO_MAX = 2.5  # what the shipped law is held to (measured 2.0x on this seed)
-SHIPPED_PEAK_SHARE_MAX = 0.3  # its line against the paper's law's (measured 17x / 91x)
+SHIPPED_TILT_RATIO_MAX = TILT_RATIO_MAX  # the issue's bound (measured 1.46x on this seed)
+SHIPPED_PEAK_SHARE_MAX = 0.3  # its line against the paper's law's
+SHIPPED_PEAK_RATIO_MAX = 5.0  # and in itself (measured 3.4x; the issue's 3x is not met)
 
 
 @pytest.fixture(scope="module")
@@ -47,9 +49,9 @@ def flights(tmp_path_factory):
     oscillation metrics (tests/oscillation_metrics.py) and RMS."""
     tmp = tmp_path_factory.mktemp("limit-cycle")
     out = {}
-    for name, control in [("pid", ControlConfig())] + list(LAWS.items()):
-        r = lockstep(replace(CFG, control=control), HELIX, tmp / f"{name}.csv", "pid" if name == "pid" else "stsmc",
-                     scenario=DIRTY)
+    for name, (control, node) in [("pid", (ControlConfig(), {}))] + list(LAWS.items()):
+        cfg = replace(CFG, control=control, node=replace(CFG.node, **node))
+        r = lockstep(cfg, HELIX, tmp / f"{name}.csv", "pid" if name == "pid" else "stsmc", scenario=DIRTY)
         assert r.exit_code == 0, (name, r.state, r.reason)
         m = flight_metrics(r.log_path)
         m["rms_measured_m"], m["rms_truth_m"] = r.rms_error_m, r.truth_rms_error_m
@@ -83,9 +85,11 @@ def test_papers_law_limit_cycles_on_the_dirty_sitl(flights):
 
 def test_the_shipped_law_does_not_limit_cycle(flights):
     st, pid, paper = flights["shipped"], flights["pid"], flights["paper-L2"]
-    # PX4's own PID shows a 7-10x line at ~1 Hz on this simulator (the estimate's slow error, which
-    # any loop following the estimate transmits): the spectral bound is a share of the paper's law's.
-    bad = limit_cycle_violations(st, pid, SHIPPED_TILT_RATIO_MAX, SHIPPED_PEAK_SHARE_MAX * paper["peak_ratio"])
+    # Any loop following the estimate transmits its slow error as a hump near 1 Hz (PX4's own PID:
+    # 7-10x on the published position, 1.6-4x on the blended one): the spectral bound is a share
+    # of the paper's law's and 5x.
+    bad = limit_cycle_violations(st, pid, SHIPPED_TILT_RATIO_MAX,
+                                 min(SHIPPED_PEAK_SHARE_MAX * paper["peak_ratio"], SHIPPED_PEAK_RATIO_MAX))
     assert not bad, (bad, flights)
     assert st["rms_measured_m"] < 0.5 * pid["rms_measured_m"], flights  # it still tracks
     assert st["rms_measured_m"] < 1.1 * paper["rms_measured_m"], flights  # as well as the paper's law
