@@ -20,7 +20,7 @@ CEIL = A.Ceilings.make((2.0, 2.0, 2.0), (8.0, 8.0, 2.0), (0.5, 0.5, 2.0), (1.0, 
 
 
 def run(white_m: float, dist_rate_mps3: float, seconds: float = 10.0, rate_hz: float = 30.0, seed: int = 0,
-        flying: bool = True):
+        flying: bool = True, ceilings=CEIL):
     """Feed the statistics innovations of white_m and a disturbance estimate that moves at
     dist_rate_mps3 (a triangle wave of 1 s legs, so its sign turns)."""
     rng = np.random.default_rng(seed)
@@ -31,7 +31,7 @@ def run(white_m: float, dist_rate_mps3: float, seconds: float = 10.0, rate_hz: f
         leg = (t % 2.0) - 1.0
         dist = np.full((1, 3), dist_rate_mps3 * (1.0 - abs(leg)))
         A.step(st, white_m * rng.standard_normal((1, 3)), dist, np.array([True]), np.array([t]),
-               np.array([flying]), CEIL)
+               np.array([flying]), ceilings)
         levels.append(st.level[0].copy())
     return st, np.array(levels)
 
@@ -47,6 +47,40 @@ def test_a_clean_pose_and_a_fast_disturbance_raise_l_to_its_ceiling():
 def test_a_noisy_pose_never_raises_l():
     _, lv = run(8e-3, 3.0)  # PX4's EKF2: ~8 mm white in the innovations
     assert lv.max() == 0.0
+
+
+def test_the_observers_layer_is_the_noise_on_a_noisy_pose_and_the_configured_one_on_a_clean_pose():
+    """eps_per_white_noise: sat(e / eps) in the observer's disturbance channel as wide as the
+    innovations' white part (in 0.5 mm steps), written into the controller's gains with the level,
+    never under the configured eps; a clean pose keeps the configured one, and a back-off's undo
+    gives it back."""
+    from clover_stsmc.config import build_controller
+    from clover_stsmc.control import flight_core as FC
+
+    ceil = A.Ceilings.make((2.0, 2.0, 2.0), (8.0, 8.0, 2.0), (0.5, 0.5, 2.0), (1.0, 1.0, 2.0),
+                           eps_base=(4e-6, 4e-6, 0.02), eps_per_white=(1.0, 1.0, 1.0))
+    assert ceil.active
+    noisy, _ = run(9e-3, 0.0, seconds=20.0, ceilings=ceil)
+    clean, _ = run(1e-3, 0.0, seconds=20.0, ceilings=ceil)
+    assert noisy.eps_m[0, :2] == pytest.approx([9e-3, 9e-3], abs=1.5e-3)  # the noise's own std
+    assert np.all(np.round(noisy.eps_m / A.EPS_STEP_M, 9) % 1 == 0)
+    assert np.all(clean.eps_m == 0.0)  # clean: none wanted
+    # into the gains: the larger of the configured and the wanted, per axis (z: its 2 cm floor)
+    ctrl = build_controller(ControlConfig(), 1)
+    core = FC.start(ctrl, 0.0, np.zeros((1, 3)))
+    core.adapt.eps_m[:] = [[9e-3, 9e-3, 9e-3]]
+    core.adapt.changed = True
+    FC._adapt_gains(core, ctrl)
+    eps_in_use = ctrl.observer_gains.eps_m[0]
+    assert eps_in_use[:2] == pytest.approx([9e-3, 9e-3]) and eps_in_use[2] == pytest.approx(0.02)
+    # a back-off builds a controller from the gains in use: the core gives it the configured eps back
+    fresh = build_controller(ControlConfig(), 1)
+    fresh._obs_gains[:] = ctrl._obs_gains
+    core.adapt.eps_m[:] = 0.0
+    core.adapt.changed = True
+    FC._adapt_gains(core, fresh)
+    assert fresh.observer_gains.eps_m[0, 2] == pytest.approx(0.02)
+    assert fresh.observer_gains.eps_m[0, 0] == pytest.approx(build_controller(ControlConfig(), 1).observer_gains.eps_m[0, 0])
 
 
 def test_a_calm_clean_flight_keeps_the_configured_l():
