@@ -133,7 +133,7 @@ def _controller(cfg: ControlConfig, name: str, fs: FlightSet, hover_believed: np
         if "k1" in cfg.gains or "k2" in cfg.gains:  # the configuration's own k1, k2 stand unless C is drawn
             C_given = ~np.isnan(grid("C"))[:, None]
             k1d, k2d = np.where(C_given, k1d, sg.k1), np.where(C_given, k2d, sg.k2)
-        sg = StsmcGains.make(pick("c1", sg.c1), pick("k1", k1d), pick("k2", k2d), sg.boundary_m_s, sg.w_max_mps2,
+        sg = StsmcGains.make(pick_xy("c1", sg.c1), pick("k1", k1d), pick("k2", k2d), sg.boundary_m_s, sg.w_max_mps2,
                              sg.injection, pick_xy("lead_s", sg.lead_s), pick_xy("beta", sg.beta), n=n)
         new = StsmcController(og, sg, ctrl.limits)
         if ctrl.ceilings is not None:  # the same ceilings over the drawn L and C

@@ -239,7 +239,7 @@ def tune(rows: list[dict], tv_max: float, tilt_p95_max_deg: float = math.inf,
 
 
 def tuned_config_text(best: dict, c: Campaign) -> str:
-    """The gain point as a configuration: C, lead_s and beta on x and y, z the shipped default's
+    """The gain point as a configuration: c1, C, lead_s and beta on x and y, z the shipped default's
     (as the campaign flew them)."""
     g = dict(best["gains"])
     d = ControlConfig()
@@ -250,9 +250,7 @@ def tuned_config_text(best: dict, c: Campaign) -> str:
              "control:"]
     if "L" in g:
         lines.append(f"  disturbance_rate_bound_mps3: {g.pop('L'):g}")
-    if "c1" in g:
-        lines.append(f"  c1: {g.pop('c1'):g}")
-    for key, field_name in (("C", "sta_rate_bound_mps3"), ("lead_s", "inner_loop_lead_s"), ("beta", "sta_linear_beta")):
+    for key, field_name in (("c1", "c1"), ("C", "sta_rate_bound_mps3"), ("lead_s", "inner_loop_lead_s"), ("beta", "sta_linear_beta")):
         if key in g:
             z = getattr(d, field_name)
             z = best["gains"].get("L", d.disturbance_rate_bound_mps3[2]) if z is None else z[2]

@@ -23,7 +23,7 @@ draw:
   mass_scale: {uniform: [0.9, 1.15]}
   hover_error: {uniform: [-0.1, 0.1]}       # MPC_THR_HOVER this far off
   loop_rate_hz: 100
-# Around the shipped defaults (C 0.5 on x, y; lead 0.15 s; beta 2; L 2; c1 1.5): C, lead_s and
+# Around the shipped defaults (C 0.5 on x, y; lead 0.15 s; beta 2; L 2; c1 1.5 on x, y): C, lead_s and
 # beta on x and y only, z keeps the configuration's.
 gains: {C: [0.25, 0.5, 1.0], lead_s: [0.0, 0.15], beta: [0.0, 2.0], L: [2.0], c1: [1.5]}
 tv_max_per_s: 25
