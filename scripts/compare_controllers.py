@@ -79,6 +79,9 @@ GAIN_SETS = {
     "+blend": {"drag": None, "vblend": 1.0, "c1": [1.5, 1.5, 1.5], "C": [0.5, 0.5, 2.0],
                "adaptC": [1.0, 1.0, 2.0], "boundary": [0.1, 0.1, 0.0], "epsw": [0, 0, 0], "epsmin": [0, 0, 0]},
     "+z": {"epsw": [0, 0, 0]},  # the shipped law but the observer's eps fixed
+    "lead0.2": {"lead": [0.2, 0.2, 0.0]},
+    "lead0.25": {"lead": [0.25, 0.25, 0.0]},
+    "lead0.3": {"lead": [0.3, 0.3, 0.0]},
     # the campaign's --tune pick on seed 2028 (docs/campaigns.md): C 1 on x, y, its ceiling twice that
     "C1": {"C": [1.0, 1.0, 16.0], "adaptC": [2.0, 2.0, 16.0]},
     "shipped": None,  # no --config: whatever config.py ships (docs/control-lag.md, "The shipped law")
