@@ -270,19 +270,16 @@ def estimate_row(i, t, t_a, meas, prior, times, acc, head, count, gains, max_cor
     else:
         mean_applied(times, acc, head, count, i, t_a[i], t_a[i] + corr, u_corr)
     for j in range(3):
-        drag = gains[5, i, j]  # the modelled drag: the observer's input is u - drag v
+        # the modelled drag (gains row 5, 0 without one): the observer's input is u - drag v
         out[0, j], out[1, j], out[2, j] = hosmo_axis_step(
-            prior[0, i, j], prior[1, i, j], prior[2, i, j], meas[i, j],
-            u_corr[j] - drag * prior[1, i, j] if drag > 0.0 else u_corr[j], corr,
+            prior[0, i, j], prior[1, i, j], prior[2, i, j], meas[i, j], u_corr[j] - gains[5, i, j] * prior[1, i, j], corr,
             gains[0, i, j], gains[1, i, j], gains[2, i, j], gains[3, i, j], gains[4, i, j])
     if dt > corr:
         for j in range(3):
             if coast:
                 out[2, j] = coast_dist[i, j]
-            drag = gains[5, i, j]
             out[0, j], out[1, j] = hosmo_axis_predict(out[0, j], out[1, j], out[2, j],
-                                                      u_all[j] - drag * out[1, j] if drag > 0.0 else u_all[j],
-                                                      dt - corr)
+                                                      u_all[j] - gains[5, i, j] * out[1, j], dt - corr)
     if frozen:
         for j in range(3):
             out[2, j] = prior[2, i, j]
@@ -375,10 +372,8 @@ def _prepare(now, frozen, flying, pose_coast_s, anchor, ring, gains, stream, smo
         correcting = now - t_a[i] < max_corr and not coasting
         for j in range(3):
             # The law cancels everything that is not the command: the disturbance state and the
-            # modelled drag (0 when none is configured: the state as it is).
-            drag = gains[5, i, j]
-            est[0, i, j], est[1, i, j] = out[0, j], out[1, j]
-            est[2, i, j] = out[2, j] - drag * out[1, j] if drag > 0.0 else out[2, j]
+            # modelled drag.
+            est[0, i, j], est[1, i, j], est[2, i, j] = out[0, j], out[1, j], out[2, j] - gains[5, i, j] * out[1, j]
             innov[i, j] = meas[i, j] - prior[0, i, j] if correcting else 0.0
 
 
@@ -438,8 +433,7 @@ def measure(core: Core, gains: ObserverGains, t_s, pos_ned_m, valid, frozen, p: 
     if core.adapt is not None and committed.any():
         # The rate of the whole disturbance the law cancels (the state plus the modelled drag): a gust
         # moves both; with the drag modelled the state alone moves less and L would rise less.
-        drag = gains.drag_per_s
-        dist = core.prior[2] - drag * core.prior[1] if np.any(drag) else core.prior[2]
+        dist = core.prior[2] - gains.drag_per_s * core.prior[1]
         innov = core.gate_innov_m if raw_offset_m is None else core.gate_innov_m + raw_offset_m
         ADAPT.step(core.adapt, innov, dist, committed, _vec(t_s, n, np.float64),
                    ~_vec(frozen, n, np.bool_), core.adapt_ceilings)
