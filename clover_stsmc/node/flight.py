@@ -255,10 +255,11 @@ class Node:
                 if frozen is None:
                     frozen = np.array([self._frozen()])
                 pos = np.array([m.pos_ned_m], dtype=float)
-                # a filtered pose (the velocity blend): the adaptation's clean-pose test on the published one
-                raw = None if m.raw_ned_m is None else np.array([m.raw_ned_m], dtype=float) - pos
-                FC.measure(self.core, self.ctrl.observer_gains, m.t_s, pos, _ONE, frozen, self.fc_params,
-                           raw_offset_m=raw)
+                if m.raw_ned_m is None:
+                    FC.measure(self.core, self.ctrl.observer_gains, m.t_s, pos, _ONE, frozen, self.fc_params)
+                else:  # a filtered pose (the velocity blend): the adaptation's clean-pose test on the published one
+                    FC.measure(self.core, self.ctrl.observer_gains, m.t_s, pos, _ONE, frozen, self.fc_params,
+                               raw_offset_m=np.array([m.raw_ned_m], dtype=float) - pos)
             if m.raw_ned_m is not None and self.core.last_meas_t_s[0] == m.t_s:  # committed
                 # the tracking score on the position as published, not on the node's filtering of it
                 self.published_offset_m = np.subtract(m.raw_ned_m, m.pos_ned_m)
