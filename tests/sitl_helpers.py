@@ -46,14 +46,22 @@ def running_sitl(remote_port: int | None = None, speed: float = 1.0, preflight_f
             conn.close()
 
 
-def command(conn, cmd, *params, timeout=3.0):
+def command(conn, cmd, *params, timeout=3.0, retry_s=0.5):
+    """COMMAND_LONG until acknowledged, resent every retry_s with the confirmation counted up, as
+    the MAVLink command protocol and MAVSDK do. A client that has not read for a while has a full
+    socket buffer (the autopilot streams ~380 datagrams/s), and the kernel drops an ACK that
+    arrives before the backlog is drained: on a loaded machine one try in ten was lost that way."""
     p = list(params) + [0.0] * (7 - len(params))
-    conn.mav.command_long_send(1, 1, cmd, 0, *p)
     deadline = time.monotonic() + timeout
+    confirmation = 0
     while time.monotonic() < deadline:
-        msg = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
-        if msg is not None and msg.command == cmd:
-            return msg.result
+        conn.mav.command_long_send(1, 1, cmd, confirmation, *p)
+        resend = min(deadline, time.monotonic() + retry_s)
+        while time.monotonic() < resend:
+            msg = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
+            if msg is not None and msg.command == cmd:
+                return msg.result
+        confirmation = min(confirmation + 1, 255)
     raise AssertionError(f"no COMMAND_ACK for command {cmd}")
 
 
