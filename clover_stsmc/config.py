@@ -80,8 +80,10 @@ class ControlConfig:
     drag_per_s: tuple | None = None
     # The observer's boundary layer (sat(e / eps) in its disturbance channel) on a noisy pose: eps =
     # this x the innovations' white part, per axis, never below the configured eps (a clean pose
-    # keeps that: control/adaptation.py). 0: the configured eps always.
-    eps_per_white_noise: tuple = (1.0, 1.0, 1.0)
+    # keeps that: control/adaptation.py). 0: the configured eps always. 1.5 on x, y: the dirty
+    # tilt's margin (1.51 -> 1.42x the PID's over seeds 0-6) bought with the paper case's RMS
+    # (11.6 -> 13.5 cm), whose 0.2x target no width reaches (docs/control-lag.md).
+    eps_per_white_noise: tuple = (1.5, 1.5, 1.0)
     # Per axis, m: the least eps the observer's disturbance channel takes (L's own width, a few um,
     # where this is smaller). z: 2 cm, with which the vertical law's higher C (16) does not chatter
     # on the rotors' lag (a 1.56 Hz line in the thrust on the clean helix without it).

@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .control import adaptation as ADAPT
 from .control import design as D
 from .errors import UserError
 from .oscillation import band_rms
@@ -51,8 +52,11 @@ def _series(cols: dict, name: str, idx) -> np.ndarray:
     return out
 
 
-def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: float = 0.5) -> LogDesign:
-    """read_log's columns of a flight -> the identification and the design (pure)."""
+def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: float = 0.5,
+                        eps_per_white: float = 0.0) -> LogDesign:
+    """read_log's columns of a flight -> the identification and the design (pure). eps_per_white:
+    the configuration's `eps_per_white_noise` on x, y, so that the prediction is of the observer's
+    layer as it flew (control/adaptation.py widens it on a noisy pose), not of the configured eps."""
     missing = [c for c in NEEDED if c not in cols]
     if missing:
         raise UserError(f"the log has no {', '.join(missing)} column(s): it was written before the node logged "
@@ -94,8 +98,14 @@ def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: flo
                          pose_rate_hz=1.0 / float(np.mean(dts)), slow_order=2)
     lead = first.model.tau_s + first.model.delay_s
     lag = second.model if second.r2 >= first.r2 else first.model
-    flown_pred = D.predict_chatter(flown, lag, noise)
+    # The design keeps the configured layer (design_gains: eps at the discretization floor). The
+    # model's noise is the published position's white part, not the slow motion of the estimate
+    # that sets most of the tilt on PX4's EKF2 (docs/control-lag.md): with the widened layer in it,
+    # it would pass C 1.4 on the dirty dry run, where C 1 already costs 1.54x the PID's tilt.
     base = replace(flown, lead_s=lead)
+    if eps_per_white > 0.0 and noise.white_std_m >= ADAPT.WHITE_CLEAN_M:
+        flown = replace(flown, eps_m=max(float(flown.eps_m), eps_per_white * noise.white_std_m))
+    flown_pred = D.predict_chatter(flown, lag, noise)
     des = D.design_gains(lag, noise, u_std_bound_mps2=u_std_bound_mps2, c1=float(flown.c1), lead_s=lead,
                          base=base)
     u = np.stack([_series(cols, "u_x_mps2", idx), _series(cols, "u_y_mps2", idx)])
@@ -124,6 +134,11 @@ def _fit_drag(cols: dict, idx) -> tuple | None:
     return tuple(out)
 
 
+def flown_eps_per_white(cfg) -> float:
+    """x's `eps_per_white_noise` when the observer's channel is sat() (a sign() has no layer)."""
+    return float(cfg.control.eps_per_white_noise[0]) if cfg.control.smoothing == "sat" else 0.0
+
+
 def flown_axis_gains(cfg) -> D.AxisGains:
     """The x axis of the configuration's STSMC as design.AxisGains (what flew, if the log is this config's)."""
     from .config import observer_gains, stsmc_gains
@@ -133,7 +148,12 @@ def flown_axis_gains(cfg) -> D.AxisGains:
                        float(sg.boundary_m_s[0, 0]), lead_s=float(sg.lead_s[0, 0]))
 
 
-def report(d: LogDesign) -> list[str]:
+def report(d: LogDesign, cfg=None) -> list[str]:
+    """The design as printed; cfg (default: the shipped configuration) gives z's lead and C as flown."""
+    from .config import Config
+    ctl = (cfg or Config()).control
+    z_lead = float(ctl.inner_loop_lead_s[2])
+    z_C = float((ctl.sta_rate_bound_mps3 or ctl.disturbance_rate_bound_mps3)[2])
     f1, f2, nz, des = d.first_order.model, d.second_order.model, d.noise, d.design
     t63, _, over = f2.step_figures()
     lines = [
@@ -150,12 +170,12 @@ def report(d: LogDesign) -> list[str]:
         + ("" if des.feasible else " (no C meets the bound: the noise alone exceeds it)"),
         "in the configuration (x, y designed; z as flown):",
         "  control:",
-        f"    inner_loop_lead_s: [{d.lead_s:.2f}, {d.lead_s:.2f}, 0.0]",
-        f"    sta_rate_bound_mps3: [{des.sta_rate_bound_mps3:.2f}, {des.sta_rate_bound_mps3:.2f}, 2.0]",
+        f"    inner_loop_lead_s: [{d.lead_s:.2f}, {d.lead_s:.2f}, {z_lead:g}]",
+        f"    sta_rate_bound_mps3: [{des.sta_rate_bound_mps3:.2f}, {des.sta_rate_bound_mps3:.2f}, {z_C:g}]",
     ]
     if d.drag_per_s is not None:
         dx, dy = d.drag_per_s
-        lines.insert(-3, f"drag (the disturbance cancelled against the velocity): {dx:.2f}, {dy:.2f} 1/s on x, y")
+        lines.insert(-4, f"drag (the disturbance cancelled against the velocity): {dx:.2f}, {dy:.2f} 1/s on x, y")
         lines.append(f"    drag_per_s: [{dx:.2f}, {dy:.2f}, 0.0]")
     return lines
 
@@ -164,6 +184,7 @@ def main(log_path, config_path=None, u_std_bound_mps2: float = 0.5) -> int:
     from .config import load_config
     from .node.log import read_log
     cfg = load_config(config_path)
-    d = design_from_columns(read_log(log_path), flown_axis_gains(cfg), u_std_bound_mps2=u_std_bound_mps2)
-    print("\n".join(report(d)))
+    d = design_from_columns(read_log(log_path), flown_axis_gains(cfg), u_std_bound_mps2=u_std_bound_mps2,
+                            eps_per_white=flown_eps_per_white(cfg))
+    print("\n".join(report(d, cfg)))
     return 0

@@ -84,6 +84,10 @@ GAIN_SETS = {
     "lead0.3": {"lead": [0.3, 0.3, 0.0]},
     # the campaign's --tune pick on seed 2028 (docs/campaigns.md): C 1 on x, y, its ceiling twice that
     "C1": {"C": [1.0, 1.0, 16.0], "adaptC": [2.0, 2.0, 16.0]},
+    # the observer's layer at 1 and 2 x the white part on x, y (1.5 shipped since the session after
+    # issue 12's last pass: the paper case against the dirty tilt, docs/control-lag.md)
+    "epsw1": {"epsw": [1.0, 1.0, 1.0]},
+    "epsw2": {"epsw": [2.0, 2.0, 1.0]},
     "shipped": None,  # no --config: whatever config.py ships (docs/control-lag.md, "The shipped law")
 }
 # set keys outside control.gains

@@ -104,7 +104,10 @@ def test_tune_bounds_from_the_file_and_the_command_line(flown, tmp_path, capsys)
     assert main(["campaign", str(tmp_path / "c.yaml"), "--out", str(out), "--quiet", "--tune",
                  "--tilt-p95-max", "90"]) == 0
     said = capsys.readouterr().out
-    assert "sta_rate_bound_mps3: [0.25, 0.25, 16]\n" in (out / "tuned.yaml").read_text() and "tilt p95" in said
+    # with the tilt left free, the lower p95 of the two (they are within 0.5 cm of each other here)
+    best = min(rows[("stsmc", 0.25)], rows[("stsmc", 32.0)], key=lambda x: x["p95_cm"])
+    C = f"{best['gains']['C']:g}"
+    assert f"sta_rate_bound_mps3: [{C}, {C}, 16]\n" in (out / "tuned.yaml").read_text() and "tilt p95" in said
     (tmp_path / "bad.yaml").write_text(CAMPAIGN + "peak_ratio_max: 0.5\n")
     with pytest.raises(ConfigError):
         load_campaign(tmp_path / "bad.yaml")
