@@ -513,7 +513,7 @@ def _cmd_campaign(args) -> int:
         tv_max = args.tv_max if args.tv_max is not None else c.tv_max_per_s
         tilt_max = args.tilt_p95_max if args.tilt_p95_max is not None else c.tilt_p95_max_deg
         peak_max = args.peak_ratio_max if args.peak_ratio_max is not None else c.peak_ratio_max
-        best = tune(rows, tv_max, tilt_max, peak_max)
+        best = tune(rows, tv_max, tilt_max, peak_max, res=res)
         if best is None:
             raise UserError(f"--tune: no STSMC gain point flies every flight with TV <= {tv_max:g}/s, tilt-setpoint "
                             f"p95 <= {tilt_max:g} deg and 0.5-3 Hz peak <= {peak_max:g}x; raise --tv-max, "
@@ -523,6 +523,13 @@ def _cmd_campaign(args) -> int:
         print(f"tuned: {cfg_path} (p95 {best['p95_cm']:.2f} cm at TV {best['median_tv']:.1f}/s, tilt p95 "
               f"{best['tilt_p95_deg']:.1f} deg, peak {best['peak_ratio']:.1f}x); "
               f"fly it with --config {cfg_path}")
+        if best.get("tied_with") is not None:
+            lo = best["tied_with"]
+            g = ", ".join(f"{k}={v:g}" for k, v in lo["gains"].items())
+            print(f"  the calmest within one standard error of the best p95: {g} had "
+                  f"{lo.get('p95_given_cm', lo['p95_cm']):.2f} cm on the position given against "
+                  f"{best.get('p95_given_cm', best['p95_cm']):.2f} (paired bootstrap SE {best['tie_se_cm']:.2f} cm) "
+                  f"at {lo['tilt_p95_deg']:.1f} deg of tilt against {best['tilt_p95_deg']:.1f}")
     return 0
 
 

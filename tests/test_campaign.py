@@ -2,6 +2,7 @@
 pool, or Ray; an interrupted campaign resumes without repeating a flight; tuning writes a config."""
 
 import csv
+import math
 
 import numpy as np
 import pytest
@@ -184,3 +185,37 @@ def test_the_shipped_and_documented_campaigns_load(tmp_path):
                       re.S)
     (tmp_path / "r.yaml").write_text(block.group(1))
     assert load_campaign(tmp_path / "r.yaml").controllers == ("stsmc", "pid")
+
+
+def _two_points(rng, n, shift_m, tilt):
+    """Results of two STSMC gain points over the same n drawn flights: point 1's errors are point
+    0's with a per-flight scatter, offset so that its p95 is shift_m above point 0's; tilts
+    (point 0, point 1)."""
+    base = 0.2 + 0.1 * rng.standard_normal(n) ** 2
+    other = base + 0.03 * rng.standard_normal(n)
+    other += np.percentile(base, 95) + shift_m - np.percentile(other, 95)
+    err = np.concatenate([base, other])
+    res = {"controller": np.array(["stsmc"] * (2 * n)), "gain_point": np.repeat([0, 1], n),
+           "flight": np.tile(np.arange(n), 2), "rms_error_m": err, "rms_given_m": err.copy(),
+           "control_tv_per_s": np.full(2 * n, 10.0), "tilt_sp_p95_deg": np.repeat(tilt, n).astype(float),
+           "peak_hz": np.full(2 * n, 1.0), "peak_ratio": np.full(2 * n, 5.0)}
+    for k in ("c1", "k1", "k2", "L", "eps_m", "lead_s", "beta"):
+        res[f"gain_{k}"] = np.full(2 * n, np.nan)
+    res["gain_C"] = np.repeat([1.0, 0.5], n)
+    return res
+
+
+def test_tune_takes_the_calmest_within_one_standard_error_of_the_best():
+    """A p95 from 1,000 drawn flights has a sampling error: a point a hair better at p95 and more
+    tilted loses to the calmer one within one paired standard error; one clearly better wins."""
+    rng = np.random.default_rng(1)
+    close = _two_points(rng, 1000, 0.004, (25.0, 24.0))  # point 1 (C 0.5) 4 mm worse, 1 deg calmer
+    rows = summary(close)
+    assert min(rows, key=lambda r: r["p95_given_cm"])["gains"]["C"] == 1.0
+    assert tune(rows, math.inf)["gains"]["C"] == 1.0  # without the flights: p95 alone
+    pick = tune(rows, math.inf, res=close)
+    assert pick["gains"]["C"] == 0.5 and pick["tied_with"]["gains"]["C"] == 1.0
+    assert 0.1 < pick["tie_se_cm"] < 3.0 and pick["p95_given_cm"] - pick["tied_with"]["p95_given_cm"] < pick["tie_se_cm"]
+    far = _two_points(rng, 1000, 0.05, (25.0, 24.0))  # 5 cm worse: a real difference
+    pick = tune(summary(far), math.inf, res=far)
+    assert pick["gains"]["C"] == 1.0 and pick["tied_with"] is None

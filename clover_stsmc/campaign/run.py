@@ -224,18 +224,61 @@ def summary_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+TIE_RESAMPLES = 500  # bootstrap resamples of the flights for the p95's standard error
+
+
 def tune(rows: list[dict], tv_max: float, tilt_p95_max_deg: float = math.inf,
-         peak_ratio_max: float = math.inf) -> dict | None:
+         peak_ratio_max: float = math.inf, res: dict | None = None) -> dict | None:
     """The STSMC gain point with the best p95 error among those that fly every flight within the
     oscillation bounds: the median total variation, tilt-setpoint p95 and 0.5-3 Hz peak ratio (a
-    bound left infinite bounds nothing; a figure the results lack fails a finite bound)."""
+    bound left infinite bounds nothing; a figure the results lack fails a finite bound).
+
+    With the flights (res), the one-standard-error rule (Hastie, Tibshirani and Friedman, The
+    Elements of Statistical Learning, 7.10): of the points whose p95 is within one standard error
+    of the best's, the calmest (lowest tilt-setpoint p95). The error is that of the difference of
+    the two p95s over the same drawn flights (a paired bootstrap): on issue 12's real-world
+    campaign it is 2.5-3.1 cm, larger than the 0.4-2.7 cm that separated C 1 from C 0.5, which
+    tilted 0.9 deg more on both seeds (docs/campaigns.md)."""
     def within(x, bound):
         return bound == math.inf or x <= bound  # NaN > bound and NaN <= bound are both False
     cands = [r for r in rows if r["controller"] == "stsmc" and r["failure_rate"] == 0 and r["median_tv"] <= tv_max
              and within(r["tilt_p95_deg"], tilt_p95_max_deg) and within(r["peak_ratio"], peak_ratio_max)]
+    if not cands:
+        return None
     # The p95 on the position the node is given: the estimator's slow error, common to every gain
     # point and invisible to all, would otherwise rank them (equal to the truth's without an estimator).
-    return min(cands, key=lambda r: r.get("p95_given_cm", r["p95_cm"])) if cands else None
+    def p95(r):
+        return r.get("p95_given_cm", r["p95_cm"])
+    best = min(cands, key=p95)
+    best["tie_se_cm"], best["tied_with"] = 0.0, None
+    if res is None or len(cands) == 1:
+        return best
+    key = "rms_given_m" if "rms_given_m" in res else "rms_error_m"
+    by_flight = {}
+    for r in cands:
+        m = (res["controller"] == "stsmc") & (res["gain_point"] == r["gain_point"])
+        v = np.full(int(res["flight"][m].max()) + 1, np.nan)
+        v[res["flight"][m].astype(int)] = res[key][m]
+        by_flight[r["gain_point"]] = v
+    tied = []
+    for r in cands:
+        a, b = by_flight[r["gain_point"]], by_flight[best["gain_point"]]
+        if r is best or a.size != b.size:
+            continue
+        ok = np.isfinite(a) & np.isfinite(b)
+        k = int(ok.sum())
+        if k < 20:
+            continue
+        ia = np.random.default_rng(0).integers(0, k, (TIE_RESAMPLES, k))  # the same answer for the same flights
+        d = np.percentile(a[ok][ia], 95, axis=1) - np.percentile(b[ok][ia], 95, axis=1)
+        se = float(np.std(d) * 100)
+        if p95(r) - p95(best) <= se:
+            tied.append((r, se))
+    calm = min([(best, 0.0)] + tied, key=lambda t: (t[0]["tilt_p95_deg"] if math.isfinite(t[0]["tilt_p95_deg"])
+                                                     else math.inf, p95(t[0])))
+    pick, se = calm
+    pick["tie_se_cm"], pick["tied_with"] = se, (None if pick is best else best)
+    return pick
 
 
 def tuned_config_text(best: dict, c: Campaign) -> str:
@@ -246,7 +289,8 @@ def tuned_config_text(best: dict, c: Campaign) -> str:
     lines = [f"# from `clover-stsmc campaign --tune {c.source}`: p95 {best['p95_cm']:.2f} cm, median "
              f"{best['median_cm']:.2f} cm (on the position given: {best['p95_given_cm']:.2f}, "
              f"{best['median_given_cm']:.2f} cm), TV {best['median_tv']:.1f}/s, tilt-setpoint p95 {best['tilt_p95_deg']:.1f} deg, "
-             f"0.5-3 Hz peak {best['peak_ratio']:.1f}x over {best['flights']} flights",
+             f"0.5-3 Hz peak {best['peak_ratio']:.1f}x over {best['flights']} flights"
+             + ("; the calmest within one standard error of the best p95" if best.get("tied_with") else ""),
              "control:"]
     if "L" in g:
         lines.append(f"  disturbance_rate_bound_mps3: {g.pop('L'):g}")
