@@ -173,6 +173,10 @@ class Node:
         # no kernel is first called after this); the hand-over's level quaternion too.
         FC.warm_up(build_controller(self.cfg.control, 1, self.controller_name), self.stats.period_s, self.fc_params)
         euler_to_quat(0.0, 0.0, 0.0)
+        # The pose estimator's (vision/kernels.py): a lockstep flight estimates in the tick, a
+        # real-time one on its worker, and `clover-stsmc warm-up` compiles what this calls.
+        from ..vision import kernels as VK
+        VK.warm_up()
 
     def run(self) -> FlightResult:
         handlers = self._install_signals()

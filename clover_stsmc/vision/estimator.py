@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import UserError
+from . import kernels as VK
 from .camera import CameraInfo, Extrinsics, default_extrinsics
 from .maps import MarkerMap, get_dictionary
 
@@ -196,6 +197,28 @@ _K_NORMALIZED.flags.writeable = False
 _NO_DISTORTION.flags.writeable = False
 
 
+def _undistort_args(cam: CameraInfo):
+    """The compiled undistortion's arguments for this camera, or None where OpenCV's call stays:
+    fisheye, a tilted sensor, a coefficient count OpenCV refuses, or an OpenCV whose iteration
+    differs (4.x's takes every step, 5's damps the ones that raise the error: the two part only
+    where it does not converge, at a wide lens's corners). Checked on a grid over the frame, its
+    corners included, against the installed OpenCV: the same bits or OpenCV's own call."""
+    D = np.asarray(cam.D, dtype=np.float64).reshape(-1)
+    if cam.fisheye or D.size not in (4, 5, 8, 12, 14) or (D.size == 14 and (D[12] != 0 or D[13] != 0)):
+        return None
+    k = np.zeros(14)
+    k[:D.size] = D
+    K = np.asarray(cam.K, dtype=np.float64)
+    args = (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), k, VK.UNDISTORT_ITERATIONS,
+            VK.UNDISTORT_EPS)
+    u, v = np.meshgrid(np.linspace(-0.5, cam.width - 0.5, 41), np.linspace(-0.5, cam.height - 0.5, 31))
+    probe = np.ascontiguousarray(np.stack([u.ravel(), v.ravel()], axis=1))
+    if not np.array_equal(VK.undistort(probe, *args), cam.undistort_to_normalized(probe), equal_nan=True):
+        log.debug("%s: the compiled undistortion differs from this OpenCV's; using OpenCV's", cam.name)
+        return None
+    return args
+
+
 def _rodrigues(rvec) -> np.ndarray:
     import cv2
 
@@ -207,8 +230,10 @@ class PoseEstimator:
                  detector: DetectorConfig = DetectorConfig(), cfg: EstimatorConfig = EstimatorConfig()):
         self.map, self.cam, self.cfg = marker_map, camera, cfg
         self.ext = extrinsics or default_extrinsics()
+        self._t_body = np.ascontiguousarray(self.ext.t_body_m, dtype=np.float64).reshape(3)
         self.detector_cfg = detector
         self.detector = make_detector(camera.width, marker_map.dictionary, detector)
+        self._undistort_args = _undistort_args(camera)
         self._tracking: dict = {}  # window size -> detector with that one threshold window
         # While tracking, look only for the map's own codes (see _map_codes): set by a flight's pose
         # source (ArucoPose) when nothing shows the frames' foreign markers (the camera page).
@@ -230,6 +255,7 @@ class PoseEstimator:
     def set_camera(self, camera: CameraInfo):
         self.cam = camera
         self.detector = make_detector(camera.width, self.map.dictionary, self.detector_cfg)
+        self._undistort_args = _undistort_args(camera)
         self._tracking, self._id_tables = {}, {}
 
     def _map_codes(self, det):
@@ -295,12 +321,12 @@ class PoseEstimator:
         tracking = self._tracking_detector() if fresh else None
         if tracking is not None:
             corners_px, ids = self.detect(gray, tracking)
-            lookup = self.map.index
-            if sum(lookup(i) is not None for i in ids.tolist()) >= max(2, self.last.n_markers // 2):
+            idx = self.map.indices(ids.tolist())
+            if len(idx) - idx.count(-1) >= max(2, self.last.n_markers // 2):
                 return self.solve(corners_px, ids, t_s, tilt_rad)
             self.stats.tracking_misses += 1
         corners_px, ids = self.detect(gray)
-        if not any(self.map.index(i) is not None for i in ids.tolist()):
+        if self.map.indices(ids.tolist()).count(-1) == len(ids):
             self._probe_dictionaries(gray, t_s)
         return self.solve(corners_px, ids, t_s, tilt_rad)
 
@@ -332,9 +358,8 @@ class PoseEstimator:
                 return
 
     def solve(self, corners_px: np.ndarray, ids: np.ndarray, t_s: float, tilt_rad=None) -> VisionPose | None:
-        lookup = self.map.index
         id_list = ids.tolist()  # Python ints: a dict lookup and a set, not numpy calls per marker
-        idx_list = [-1 if (k := lookup(i)) is None else k for i in id_list]
+        idx_list = self.map.indices(id_list)
         idx = np.array(idx_list, dtype=int)
         self.stats.unknown_ids += idx_list.count(-1)
         keep = idx >= 0
@@ -354,21 +379,16 @@ class PoseEstimator:
             return self._reject("no_markers", "no map markers in view")
         n_seen = int(keep.sum())
         obj = self.map.corners()[idx[keep]]  # (M, 4, 3)
-        img = self.cam.undistort_to_normalized(corners_px[keep].reshape(-1, 2)).reshape(-1, 4, 2)
+        img = self._undistort(corners_px[keep].reshape(-1, 2)).reshape(-1, 4, 2)
         used_ids = ids[keep]
         orig = np.flatnonzero(keep)  # each marker still used: its index among the detections
         fresh = self.last is not None and 0 <= t_s - self.last.t_s <= self.cfg.seed_max_age_s
         if fresh and self._last_cam is not None:
             # While tracking, a map marker can only be near where the last pose puts it: a copy
             # printed elsewhere (and seen alone, so the rule above cannot catch it) is not.
-            R = _rodrigues(self._last_cam[0])
-            centre = self._centres_m[idx[keep]] @ R.T + self._last_cam[1].reshape(3)
-            cz = centre[:, 2]
-            ok_z = cz > 0.05
-            off = 0.25 * img.sum(axis=1) - centre[:, :2] / np.where(ok_z, cz, 1.0)[:, None]
             reach_m = self.cfg.max_speed_mps * (t_s - self.last.t_s) + self.cfg.jump_margin_m
-            gate = reach_m / np.maximum(cz, 0.05) + 0.02
-            near = ok_z & ((off * off).sum(axis=1) <= gate * gate)
+            near = VK.track_gate(self._centres_m[idx[keep]], img, _rodrigues(self._last_cam[0]),
+                                 self._last_cam[1].reshape(3), reach_m)
             if not near.all():
                 self.stats.gated += int((~near).sum())
                 for k in orig[~near]:
@@ -381,13 +401,13 @@ class PoseEstimator:
         # misdetection, a corner pulled by blur at the image's edge) goes and the rest is solved
         # again, while at least two remain: one bad marker pulls the first solution, so the
         # worst is removed one at a time.
-        sq = pc = None
+        pc = err_px = None
+        f = float(self.cam.K[0, 0])
         while sol is not None:
-            sq, pc = self._sq_residual_px(obj, img, sol[3], sol[1])  # (M, 4) squared, per corner
+            # (M, 4) squared errors in pixels per corner, the points in the camera, per marker
+            _, pc, per, worst, err_px = VK.residuals(obj, img, sol[3], sol[1].reshape(3), f)
             if len(obj) <= 2:
                 break
-            per = sq.mean(axis=1)
-            worst = int(np.argmax(per))
             if per[worst] <= self.cfg.max_reprojection_px ** 2:
                 break
             keep = np.arange(len(obj)) != worst
@@ -403,7 +423,6 @@ class PoseEstimator:
         if sol is None:
             return self._reject("rejected_reprojection", "no consistent solution")
         rvec, tvec, known, R_cm = sol
-        err_px = math.sqrt(float(sq.sum()) / sq.size)
         if not err_px <= self.cfg.max_reprojection_px:
             return self._reject("rejected_reprojection", "reprojection error above vision.max_reprojection_px",
                                 f"{err_px:.2f} px")
@@ -566,20 +585,25 @@ class PoseEstimator:
                 break
         return self._camera_from_body(x[0], x[1:], tilt_rad)
 
-    def _sq_residual_px(self, obj, img, R_cm, tvec):
-        """(M, 4) squared reprojection errors in pixels, and the (M*4, 3) points in the camera."""
-        pc = obj.reshape(-1, 3) @ R_cm.T + tvec.reshape(3)
-        d = (pc[:, :2] / pc[:, 2:3] - img.reshape(-1, 2)) * self.cam.K[0, 0]
-        return (d * d).sum(axis=1).reshape(-1, 4), pc
-
+    def _undistort(self, px):
+        """(N, 2) pixels -> (N, 2) normalized: OpenCV's undistortPoints (CameraInfo.undistort_to_normalized),
+        compiled (vision/kernels.py) for the models it covers."""
+        a = self._undistort_args
+        if a is None:
+            return self.cam.undistort_to_normalized(px)
+        return VK.undistort(np.ascontiguousarray(px, dtype=np.float64), *a)
 
     def _vehicle_pose(self, R_cm, tvec, t_s, n, ids, err_px, known, pc, img) -> VisionPose:
         R_mb, p_map = self._body_from_R(R_cm, tvec)
-        std = self._position_std(pc, img, R_cm, err_px, known, R_mb)
+        std = VK.position_std(pc, img, R_cm, R_mb, self._t_body, float(self.cam.K[0, 0]), bool(known),
+                              float(self.cfg.corner_noise_px), self.cfg.marker_shrink_px_320 * self.cam.width / 320.0)
         return VisionPose(t_s, p_map, R_mb, ENU_NED @ p_map, ENU_NED @ R_mb, n, ids, err_px, std, known)
 
     def _position_std(self, pc, img, R, err_px, known, R_mb) -> np.ndarray:
-        """1-sigma of the body origin in NED, from two corner error sources:
+        """The model of the sigma, in numpy: what vision/kernels.py's position_std computes in a flight
+        (the same figures to rounding; tests/test_vision_kernels.py holds them together).
+
+        1-sigma of the body origin in NED, from two corner error sources:
 
         * independent noise per corner coordinate: the residual's RMS corrected for the
           parameters fitted (4 corners of one marker leave 2 of 8 residuals), floored at

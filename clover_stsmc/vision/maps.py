@@ -89,6 +89,12 @@ class MarkerMap:
     def index(self, marker_id: int) -> int | None:
         return self._by_id.get(int(marker_id))
 
+    def indices(self, marker_ids: list) -> list:
+        """Each id's index in the map, -1 where it is not in it; the ids as Python ints (a frame's
+        ids.tolist()): one dict look-up each, a frame's few dozen without a call per id."""
+        get = self._by_id.get
+        return [get(i, -1) for i in marker_ids]
+
     def corners(self) -> np.ndarray:
         """(M, 4, 3) corners of every marker, in map order."""
         return self._corners

@@ -1,0 +1,304 @@
+"""The pose estimator's per-frame arithmetic around OpenCV's calls, compiled (clover_stsmc/_jit.py).
+
+Each frame's pose went through some 60 small numpy calls (undistortion, residuals, the sigma's
+Jacobian and its 6x6 inverse): microseconds of work each, dominated by the calls themselves
+(docs/install.md, "CPU budget"). Here they are loops over the frame's few dozen corners. The
+results equal the numpy ones to rounding (the order of the sums differs); `undistort` is
+OpenCV's own iteration (cv::undistortPoints, plumb_bob / rational / thin prism without tilt),
+to the bit.
+
+Every kernel here is called by warm_up() with the types the estimator passes (float64, C order),
+which Node._warm_up calls before a flight's loop starts (tests/test_node_process.py checks no
+kernel is first called in flight).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._jit import njit
+
+UNDISTORT_ITERATIONS = 40  # the estimator's criteria for cv2.undistortPoints (camera.py)
+UNDISTORT_EPS = 1e-10
+
+
+@njit
+def undistort(px, fx, fy, cx, cy, k, max_count, eps):
+    """(N, 2) pixels -> (N, 2) normalized coordinates: cv::undistortPoints (OpenCV 5's, a damped
+    fixed-point iteration: a step that raises the reprojection error is not taken and halves the
+    next) with no R and no P, TermCriteria COUNT + EPS, `k` OpenCV's 14 coefficients
+    zero-padded with no tilt (k[12] = k[13] = 0): per point the same operations in the same
+    order, so the same bits (the estimator checks that against the installed OpenCV before it
+    uses this: _undistort_args). All points step together, each frozen from the iteration OpenCV
+    stops it at (its error below eps, or a negative icdist, which OpenCV answers with the
+    distorted point), so the loop over the points has no early exit and runs four to a vector
+    instruction: 13 us for 100 points against 36 point by point and 55 in OpenCV."""
+    n = px.shape[0]
+    ifx = 1.0 / fx
+    ify = 1.0 / fy
+    k0, k1, k2, k3, k4, k5, k6, k7 = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7]
+    k8, k9, k10, k11 = k[8], k[9], k[10], k[11]
+    U, V, X0, Y0, X, Y = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    alpha, prev = np.empty(n), np.empty(n)
+    active = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        U[i] = px[i, 0]
+        V[i] = px[i, 1]
+        X0[i] = X[i] = (U[i] - cx) * ifx
+        Y0[i] = Y[i] = (V[i] - cy) * ify
+        alpha[i] = 1.0
+        prev[i] = np.inf
+        active[i] = True
+    for _ in range(max_count):
+        n_active = 0
+        for i in range(n):
+            x, y, x0, y0, u, v, al = X[i], Y[i], X0[i], Y0[i], U[i], V[i], alpha[i]
+            r2 = x * x + y * y
+            icdist = (1 + ((k7 * r2 + k6) * r2 + k5) * r2) / (1 + ((k4 * r2 + k1) * r2 + k0) * r2)
+            delta_x = 2 * k2 * x * y + k3 * (r2 + 2 * x * x) + k8 * r2 + k9 * r2 * r2
+            delta_y = k2 * (r2 + 2 * y * y) + 2 * k3 * x * y + k10 * r2 + k11 * r2 * r2
+            new_x = (1.0 - al) * x + al * (x0 - delta_x) * icdist
+            new_y = (1.0 - al) * y + al * (y0 - delta_y) * icdist
+            r2 = new_x * new_x + new_y * new_y
+            r4 = r2 * r2
+            r6 = r4 * r2
+            a1 = 2 * new_x * new_y
+            a2 = r2 + 2 * new_x * new_x
+            a3 = r2 + 2 * new_y * new_y
+            cdist = 1 + k0 * r2 + k1 * r4 + k4 * r6
+            icdist2 = 1.0 / (1 + k5 * r2 + k6 * r4 + k7 * r6)
+            xd0 = new_x * cdist * icdist2 + k2 * a1 + k3 * a2 + k8 * r2 + k9 * r4
+            yd0 = new_y * cdist * icdist2 + k2 * a3 + k3 * a1 + k10 * r2 + k11 * r4
+            dx = xd0 * fx + cx - u
+            dy = yd0 * fy + cy - v
+            error = math.sqrt(dx * dx + dy * dy)
+            neg = icdist < 0
+            worse = error > prev[i]
+            a = active[i]
+            X[i] = (x0 if neg else (x if worse else new_x)) if a else x
+            Y[i] = (y0 if neg else (y if worse else new_y)) if a else y
+            alpha[i] = (0.5 * al if worse else al) if a else al
+            prev[i] = error if a else prev[i]
+            still = a and not neg and not error < eps
+            active[i] = still
+            n_active += still
+        if n_active == 0:
+            break
+    out = np.empty((n, 2))
+    for i in range(n):
+        out[i, 0] = X[i]
+        out[i, 1] = Y[i]
+    return out
+
+
+@njit
+def residuals(obj, img, R, t, f):
+    """Squared reprojection errors in pixels of the (M, 4, 3) map corners `obj` against the
+    (M, 4, 2) normalized image corners `img` under the camera pose (R, t): (M, 4) squared errors,
+    the (M*4, 3) points in the camera, each marker's mean squared error (M,), the index of the
+    largest, and the RMS over all corners."""
+    m = obj.shape[0]
+    sq = np.empty((m, 4))
+    pc = np.empty((m * 4, 3))
+    per = np.empty(m)
+    worst = 0
+    total = 0.0
+    for a in range(m):
+        s = 0.0
+        for c in range(4):
+            X, Y, Z = obj[a, c, 0], obj[a, c, 1], obj[a, c, 2]
+            px = X * R[0, 0] + Y * R[0, 1] + Z * R[0, 2] + t[0]
+            py = X * R[1, 0] + Y * R[1, 1] + Z * R[1, 2] + t[1]
+            pz = X * R[2, 0] + Y * R[2, 1] + Z * R[2, 2] + t[2]
+            r = 4 * a + c
+            pc[r, 0], pc[r, 1], pc[r, 2] = px, py, pz
+            du = (px / pz - img[a, c, 0]) * f
+            dv = (py / pz - img[a, c, 1]) * f
+            e = du * du + dv * dv
+            sq[a, c] = e
+            s += e
+        per[a] = s / 4.0
+        total += s
+        if per[a] > per[worst]:
+            worst = a
+    return sq, pc, per, worst, math.sqrt(total / (4 * m))
+
+
+@njit
+def track_gate(centres, img, R, t, reach_m):
+    """While tracking: which of the markers (their (M, 3) map centres, their (M, 4, 2) normalized
+    image corners) are near where the last camera pose (R, t) puts them, give or take reach_m."""
+    m = centres.shape[0]
+    near = np.empty(m, dtype=np.bool_)
+    for a in range(m):
+        X, Y, Z = centres[a, 0], centres[a, 1], centres[a, 2]
+        cx = X * R[0, 0] + Y * R[0, 1] + Z * R[0, 2] + t[0]
+        cy = X * R[1, 0] + Y * R[1, 1] + Z * R[1, 2] + t[1]
+        cz = X * R[2, 0] + Y * R[2, 1] + Z * R[2, 2] + t[2]
+        if not cz > 0.05:
+            near[a] = False
+            continue
+        ox = 0.25 * (((img[a, 0, 0] + img[a, 1, 0]) + img[a, 2, 0]) + img[a, 3, 0]) - cx / cz
+        oy = 0.25 * (((img[a, 0, 1] + img[a, 1, 1]) + img[a, 2, 1]) + img[a, 3, 1]) - cy / cz
+        g = reach_m / cz + 0.02
+        near[a] = ox * ox + oy * oy <= g * g
+    return near
+
+
+@njit
+def _inverse(M):
+    """Gauss-Jordan with partial pivoting; (inverse, False) when a pivot is 0 (singular, where
+    numpy raises LinAlgError)."""
+    n = M.shape[0]
+    a = M.copy()
+    inv = np.eye(n)
+    for col in range(n):
+        p = col
+        for r in range(col + 1, n):
+            if abs(a[r, col]) > abs(a[p, col]):
+                p = r
+        if a[p, col] == 0.0:
+            return inv, False
+        if p != col:
+            for c in range(n):
+                a[col, c], a[p, c] = a[p, c], a[col, c]
+                inv[col, c], inv[p, c] = inv[p, c], inv[col, c]
+        d = 1.0 / a[col, col]
+        for c in range(n):
+            a[col, c] *= d
+            inv[col, c] *= d
+        for r in range(n):
+            if r != col:
+                g = a[r, col]
+                if g != 0.0:
+                    for c in range(n):
+                        a[r, c] -= g * a[col, c]
+                        inv[r, c] -= g * inv[col, c]
+    return inv, True
+
+
+@njit
+def position_std(pc, img, R, R_mb, t_body, f, known, corner_noise_px, shrink_px):
+    """1-sigma (N, E, D) of the body origin: PoseEstimator._position_std's model (read its
+    docstring), the same figures to rounding. `shrink_px` is the marker shrink in this frame's
+    pixels; `img` (M, 4, 2) normalized, `pc` (M*4, 3) the points in the camera."""
+    n = pc.shape[0]
+    n_mk = n // 4
+    A = np.empty((2 * n, 6))
+    uv = np.empty((n, 2))
+    for i in range(n):
+        iz = 1.0 / pc[i, 2]
+        u = pc[i, 0] * iz
+        v = pc[i, 1] * iz
+        uv[i, 0], uv[i, 1] = u, v
+        r0, r1 = 2 * i, 2 * i + 1
+        A[r0, 0] = u * v
+        A[r0, 1] = -1.0 - u * u
+        A[r0, 2] = v
+        A[r0, 3] = -iz
+        A[r0, 4] = 0.0
+        A[r0, 5] = u * iz
+        A[r1, 0] = 1.0 + v * v
+        A[r1, 1] = -(u * v)
+        A[r1, 2] = -u
+        A[r1, 3] = 0.0
+        A[r1, 4] = -iz
+        A[r1, 5] = v * iz
+    # Shrink directions (unit, from each marker's centre to its corners) and the residual's
+    # independent part, per marker over its 8 residuals.
+    sh = np.empty(2 * n)
+    ss = 0.0
+    for a in range(n_mk):
+        mx = ((img[a, 0, 0] + img[a, 1, 0]) + img[a, 2, 0]) + img[a, 3, 0]
+        my = ((img[a, 0, 1] + img[a, 1, 1]) + img[a, 2, 1]) + img[a, 3, 1]
+        proj = 0.0
+        for c in range(4):
+            sx = img[a, c, 0] - 0.25 * mx
+            sy = img[a, c, 1] - 0.25 * my
+            nrm = max(math.sqrt(sx * sx + sy * sy), 1e-12)
+            r = 8 * a + 2 * c
+            sh[r] = sx / nrm
+            sh[r + 1] = sy / nrm
+            proj += ((uv[4 * a + c, 0] - img[a, c, 0]) * f) * sh[r] + ((uv[4 * a + c, 1] - img[a, c, 1]) * f) * sh[r + 1]
+        proj *= 0.25
+        for c in range(4):
+            r = 8 * a + 2 * c
+            ex = (uv[4 * a + c, 0] - img[a, c, 0]) * f - proj * sh[r]
+            ey = (uv[4 * a + c, 1] - img[a, c, 1]) * f - proj * sh[r + 1]
+            ss += ex * ex + ey * ey
+    dof = 2 * n - (4 if known else 6) - n_mk
+    rms = math.sqrt(ss / dof) if dof > 0 else 0.0
+    sigma = max(rms, corner_noise_px) / f
+    AtA = np.zeros((6, 6))
+    for r in range(2 * n):
+        for p in range(6):
+            ap = A[r, p]
+            for q in range(p, 6):
+                AtA[p, q] += ap * A[r, q]
+    for p in range(6):
+        for q in range(p):
+            AtA[p, q] = AtA[q, p]
+    Ai, ok = _inverse(AtA)
+    out = np.empty(3)
+    if not ok:
+        out[:] = np.inf
+        return out
+    # B: each marker's shrink through the image Jacobian (n_mk, 6); AB = Ai B^T scaled.
+    scale = shrink_px / f
+    B = np.zeros((n_mk, 6))
+    for a in range(n_mk):
+        for r in range(8 * a, 8 * a + 8):
+            s = sh[r]
+            for p in range(6):
+                B[a, p] += s * A[r, p]
+    AB = np.zeros((6, n_mk))
+    for p in range(6):
+        for a in range(n_mk):
+            acc = 0.0
+            for q in range(6):
+                acc += Ai[p, q] * B[a, q]
+            AB[p, a] = acc * scale
+    s2 = sigma * sigma
+    cov = np.empty((6, 6))
+    for p in range(6):
+        for q in range(6):
+            acc = 0.0
+            for a in range(n_mk):
+                acc += AB[p, a] * AB[q, a]
+            cov[p, q] = s2 * Ai[p, q] + acc
+    # Body origin = C - a with a = R_mb t_body turning with w; map -> NED (x, y swapped, z
+    # negated); the map's parameters -> the camera's (G diag(R, R)^T).
+    ax = R_mb[0, 0] * t_body[0] + R_mb[0, 1] * t_body[1] + R_mb[0, 2] * t_body[2]
+    ay = R_mb[1, 0] * t_body[0] + R_mb[1, 1] * t_body[1] + R_mb[1, 2] * t_body[2]
+    az = R_mb[2, 0] * t_body[0] + R_mb[2, 1] * t_body[1] + R_mb[2, 2] * t_body[2]
+    G0 = np.array([[az, 0.0, -ax, 0.0, 1.0, 0.0],
+                   [0.0, -az, ay, 1.0, 0.0, 0.0],
+                   [ay, -ax, 0.0, 0.0, 0.0, -1.0]])
+    G = np.empty((3, 6))
+    for i in range(3):
+        for j in range(3):
+            G[i, j] = G0[i, 0] * R[j, 0] + G0[i, 1] * R[j, 1] + G0[i, 2] * R[j, 2]
+            G[i, 3 + j] = G0[i, 3] * R[j, 0] + G0[i, 4] * R[j, 1] + G0[i, 5] * R[j, 2]
+    for i in range(3):
+        acc = 0.0
+        for p in range(6):
+            gp = 0.0
+            for q in range(6):
+                gp += G[i, q] * cov[q, p]
+            acc += gp * G[i, p]
+        out[i] = math.sqrt(max(acc, 0.0))
+    return out
+
+
+def warm_up():
+    """Each kernel once with the estimator's argument types (loaded from the cache or compiled)."""
+    k = np.zeros(14)
+    px = np.array([[100.0, 80.0], [140.0, 80.0], [140.0, 120.0], [100.0, 120.0]])
+    img = undistort(px, 166.0, 166.0, 160.0, 120.0, k, UNDISTORT_ITERATIONS, UNDISTORT_EPS).reshape(1, 4, 2)
+    obj = np.array([[[-0.1, 0.1, 0.0], [0.1, 0.1, 0.0], [0.1, -0.1, 0.0], [-0.1, -0.1, 0.0]]])
+    R, t = np.eye(3), np.array([0.0, 0.0, 1.0])
+    _, pc, _, _, _ = residuals(obj, img, R, t, 166.0)
+    track_gate(obj[:, 0], img, R, t, 0.2)
+    position_std(pc, img, R, R, t, 166.0, False, 0.1, 0.6)

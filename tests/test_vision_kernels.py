@@ -1,0 +1,136 @@
+"""The pose estimator's compiled arithmetic (vision/kernels.py) against what it replaced: OpenCV's
+undistortPoints to the bit, the numpy residuals, tracking gate and sigma to rounding."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from clover_stsmc.vision import kernels as VK
+from clover_stsmc.vision.camera import CameraInfo, clover_camera
+from clover_stsmc.vision.estimator import PoseEstimator, _undistort_args
+from clover_stsmc.vision.maps import load_map, rot_zyx
+from sitl.camera import SyntheticCamera
+
+CMIT = load_map("cmit")
+
+
+def grid(cam, step=3.7):
+    u, v = np.meshgrid(np.arange(-2.0, cam.width + 2.0, step), np.arange(-2.0, cam.height + 2.0, step))
+    return np.stack([u.ravel(), v.ravel()], axis=1)
+
+
+@pytest.mark.parametrize("D", [
+    None,  # the Clover's 8 (rational)
+    [0.1, -0.05, 0.001, -0.002],
+    [-0.28, 0.07, 0.0005, 0.0003, -0.008],
+    [0.2, -0.1, 0.0, 0.0, 0.0, 0.5, -0.1, 0.0, 0.001, -0.0005, 0.002, 0.0003],  # thin prism
+    [0.2, -0.1, 0.0, 0.0, 0.0, 0.5, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],  # 14, no tilt
+    [-1.2, 0.0, 0.0, 0.0, 0.0],  # icdist < 0 at the corners: OpenCV hands the point back as it is
+])
+@pytest.mark.parametrize("size", [(320, 240), (640, 480)])
+def test_undistort_is_opencvs_to_the_bit(D, size):
+    cam = clover_camera(*size)
+    if D is not None:
+        cam = CameraInfo(cam.width, cam.height, cam.K, np.array(D), "plumb_bob")
+    px = grid(cam)
+    args = _undistort_args(cam)
+    assert args is not None
+    got = VK.undistort(px, *args)
+    assert np.array_equal(got, cam.undistort_to_normalized(px), equal_nan=True)
+    for n in (1, 2, 3, 5):  # the iteration stopped early too, not only converged
+        want = cv2.undistortPoints(px.reshape(-1, 1, 2), cam.K, cam.D, None, None, None,
+                                   (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, n, 1e-10)).reshape(-1, 2)
+        assert np.array_equal(VK.undistort(px, *args[:5], n, args[6]), want, equal_nan=True)
+
+
+def test_undistort_falls_back_to_opencv_where_the_kernel_does_not_cover_the_model():
+    cam = clover_camera()
+    assert _undistort_args(CameraInfo(320, 240, cam.K, np.array([0.1, 0.01, 0.0, 0.0]), "equidistant")) is None
+    tilted = np.zeros(14)
+    tilted[12] = 0.01
+    assert _undistort_args(CameraInfo(320, 240, cam.K, tilted, "plumb_bob")) is None
+    # and the estimator on it gives OpenCV's own figures
+    est = PoseEstimator(CMIT, CameraInfo(320, 240, cam.K, tilted, "plumb_bob"))
+    px = grid(est.cam, 20.0)
+    assert np.array_equal(est._undistort(px), est.cam.undistort_to_normalized(px))
+
+
+def test_criteria_match_the_cameras():
+    # CameraInfo.undistort_to_normalized's TermCriteria (40 iterations, 1e-10 px) are the kernel's.
+    cam = clover_camera()
+    px = grid(cam, 11.0)
+    a = _undistort_args(cam)
+    assert (a[5], a[6]) == (40, 1e-10)
+    assert np.array_equal(VK.undistort(px, *a), cam.undistort_to_normalized(px))
+
+
+def frames(n=12, seed=0):
+    cam = clover_camera(320, 240)
+    sc = SyntheticCamera(CMIT, cam)
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        p = np.array([rng.uniform(2, 7), rng.uniform(2, 7), -rng.uniform(1.0, 3.0)])
+        yield sc.render(p, rot_zyx(rng.uniform(-math.pi, math.pi), rng.uniform(-0.15, 0.15),
+                                   rng.uniform(-0.15, 0.15)))
+
+
+@pytest.mark.parametrize("known_tilt", ["never", "always"])
+def test_residuals_gate_and_sigma_equal_the_numpy_ones(known_tilt):
+    from clover_stsmc.vision.estimator import EstimatorConfig
+
+    est = PoseEstimator(CMIT, clover_camera(320, 240), cfg=EstimatorConfig(known_tilt=known_tilt))
+    f = est.cam.K[0, 0]
+    checked = 0
+    for img8 in frames():
+        corners, ids = est.detect(img8)
+        idx = np.array(CMIT.indices(ids.tolist()))
+        keep = idx >= 0
+        if keep.sum() < 2:
+            continue
+        obj = CMIT.corners()[idx[keep]]
+        img = est._undistort(corners[keep].reshape(-1, 2)).reshape(-1, 4, 2)
+        sol = est._solve_camera(obj, img, False, (0.02, -0.03))
+        assert sol is not None
+        rvec, tvec, known, R = sol
+        t = tvec.reshape(3)
+        sq, pc, per, worst, err = VK.residuals(obj, img, R, t, f)
+        pc_np = obj.reshape(-1, 3) @ R.T + t
+        d = (pc_np[:, :2] / pc_np[:, 2:3] - img.reshape(-1, 2)) * f
+        sq_np = (d * d).sum(axis=1).reshape(-1, 4)
+        assert np.allclose(pc, pc_np, rtol=1e-13, atol=1e-14)
+        assert np.allclose(sq, sq_np, rtol=1e-9, atol=1e-18)
+        assert worst == int(np.argmax(sq_np.mean(axis=1)))
+        assert np.allclose(per, sq_np.mean(axis=1), rtol=1e-9, atol=1e-18)
+        assert math.isclose(err, math.sqrt(sq_np.sum() / sq_np.size), rel_tol=1e-9)
+        # The tracking gate: a camera pose a little off, a reach that takes some markers and not others.
+        centres = CMIT.corners()[idx[keep]].mean(axis=1)
+        t_off = t + np.array([0.05, -0.03, 0.02])
+        for reach in (0.0, 0.05, 0.3):
+            c = centres @ R.T + t_off
+            cz = c[:, 2]
+            ok_z = cz > 0.05
+            off = 0.25 * img.sum(axis=1) - c[:, :2] / np.where(ok_z, cz, 1.0)[:, None]
+            g = reach / np.maximum(cz, 0.05) + 0.02
+            want = ok_z & ((off * off).sum(axis=1) <= g * g)
+            assert np.array_equal(VK.track_gate(centres, img, R, t_off, reach), want)
+        R_mb, _ = est._body_from_R(R, tvec)
+        std = VK.position_std(pc, img, R, R_mb, est._t_body, float(f), bool(known), est.cfg.corner_noise_px,
+                              est.cfg.marker_shrink_px_320 * est.cam.width / 320.0)
+        want = est._position_std(pc_np, img, R, err, known, R_mb)
+        assert np.allclose(std, want, rtol=1e-11, atol=0), (std, want)
+        # One marker alone (the single-marker path's sigma).
+        std1 = VK.position_std(np.ascontiguousarray(pc[:4]), np.ascontiguousarray(img[:1]), R, R_mb, est._t_body,
+                               float(f), bool(known), est.cfg.corner_noise_px, 0.6)
+        assert np.allclose(std1, est._position_std(pc_np[:4], img[:1], R, err, known, R_mb), rtol=1e-9, atol=0)
+        checked += 1
+    assert checked >= 8
+
+
+def test_a_singular_jacobian_gives_an_infinite_sigma_as_before():
+    pc = np.zeros((4, 3))
+    pc[:, 2] = 1.0  # four times the same point: a rank-deficient Jacobian
+    img = np.zeros((1, 4, 2))
+    std = VK.position_std(pc, img, np.eye(3), np.eye(3), np.zeros(3), 200.0, False, 0.1, 0.6)
+    assert np.isinf(std).all()
