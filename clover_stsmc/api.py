@@ -161,6 +161,14 @@ class _Sitl:
         self._err.close()
 
 
+# What PX4 publishes in Clover(sitl=True): a Clover's EKF2 on its optical flow and rangefinder (height
+# within 2 cm), not the dry run's px4-sih (EKF2 on SIH's baro and GPS, 0.8 m of vertical error over
+# 10 s). A Clover script flies at 1 m; on px4-sih a 30 s hover there touched the ground on seeds 0
+# and 2 of four (the true height 0-2.6 m: tests/test_api.py), on optical-flow it stays within
+# 0.88-1.13 m. `sitl_estimator="px4-sih"` flies the other.
+SITL_ESTIMATOR = "optical-flow"
+
+
 class Clover:
     """Blocking flight verbs over the node. One Clover per process (it owns Ctrl-C while flying)."""
 
@@ -187,9 +195,9 @@ class Clover:
         self.controller = controller or cfg.control.controller
         warm_kernels(cfg, [self.controller], sitl=sitl, camera=cfg.node.pose == "aruco")
         if sitl:
-            # The simulated PX4 as `fly --sitl` has it: px4-sih and sih unless told (truth, clover4: the clean one).
-            self.sitl = _Sitl(speed, [a for k, v in (("--estimator", sitl_estimator), ("--airframe", sitl_airframe))
-                                      if v for a in (k, v)])
+            # The simulated PX4 with a Clover's height source unless told (SITL_ESTIMATOR), sih's airframe.
+            self.sitl = _Sitl(speed, [a for k, v in (("--estimator", sitl_estimator or SITL_ESTIMATOR),
+                                                     ("--airframe", sitl_airframe)) if v for a in (k, v)])
             cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{self.sitl.node_port}"))
             self.clock = self.sitl.clock
         else:

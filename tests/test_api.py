@@ -169,3 +169,41 @@ def test_example_bad_marker_is_one_line_exit_2():
                           capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0 and "marker 999 is not in cmit" in proc.stderr
+
+
+def _true_height_range_m(estimator: str, seed: int, tmp_path) -> tuple:
+    """A 30 s hover 1 m up on the simulated PX4 (lockstep, sih airframe) with PX4's estimate from
+    `estimator`: the true height's (min, max) while the node flew."""
+    from dataclasses import replace
+
+    from clover_stsmc.config import Config, NodeConfig
+    from clover_stsmc.node.mission import Mission
+    from clover_stsmc.node.run import lockstep
+    from sitl.estimator import MODELS
+    from sitl.scenario import DRY_RUN
+
+    truth = []
+    r = lockstep(Config(node=NodeConfig(pose="mavlink")), Mission("hover", altitude_m=1.0, duration_s=30.0),
+                 tmp_path / f"{estimator}-{seed}.csv", "stsmc", quiet=True,
+                 scenario=replace(DRY_RUN, seed=seed, estimator=MODELS[estimator]),
+                 on_step=lambda srv: truth.append((srv.t_s, -float(srv.v.pos_ned_m[0, 2]))))
+    cols = read_log(r.log_path)
+    fly_t = [float(t) for t, s in zip(cols["t_s"], cols["state"]) if s == "FLY"]
+    h = [z for t, z in truth if fly_t[0] + 1.0 < t < fly_t[-1]]
+    return min(h), max(h)
+
+
+def test_the_api_sitl_flies_a_clovers_height_source(tmp_path):
+    """Clover(sitl=True)'s PX4 estimate is a Clover's (optical flow and rangefinder), not the dry
+    run's baro-based px4-sih: a script's 1 m hover stays 1 m up. CI once lost examples/flight.py to
+    px4-sih's 0.8 m vertical error ("PX4 disarmed the vehicle": it had touched down); on px4-sih
+    these two seeds touch the ground (true height 0.0 m at least once, seed 2 disarmed), on the
+    Clover's estimate the height stays within 0.88-1.13 m."""
+    import clover_stsmc.api as API
+
+    assert API.SITL_ESTIMATOR == "optical-flow"
+    for seed in (0, 2):
+        lo, hi = _true_height_range_m(API.SITL_ESTIMATOR, seed, tmp_path)
+        assert 0.8 < lo and hi < 1.2, (seed, lo, hi)
+    lo, _ = _true_height_range_m("px4-sih", 2, tmp_path)  # the estimate the dry run flies
+    assert lo < 0.2
