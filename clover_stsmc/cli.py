@@ -255,6 +255,11 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
         est, af = args.estimator or sc0.estimator.model, args.airframe or sc0.airframe
         log.info("simulated PX4: %s estimate, %s airframe, node on --pose %s%s", est, af, cfg.node.pose,
                  "" if (est, af) == ("truth", "clover4") else " (the clean simulator: --estimator truth --airframe clover4)")
+        from sitl.estimator import MODELS, low_altitude_note
+        note = low_altitude_note(MODELS[args.estimator] if args.estimator else sc0.estimator,
+                                 getattr(mission, "altitude_m", None))
+        if note:
+            log.warning("%s", note)
         if args.speed == "max":
             sc = sc0
             if args.paper_disturbance:

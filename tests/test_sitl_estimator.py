@@ -172,3 +172,23 @@ def test_scenario_takes_a_gust_std_per_axis(tmp_path):
     f.write_text("disturbance: {gust_std_mps: [1, -1, 0]}\n")
     with pytest.raises(ConfigError, match="gust_std_mps"):
         load_scenario(f)
+
+
+def test_a_flight_too_low_for_the_estimates_vertical_error_is_told():
+    from sitl.estimator import low_altitude_note
+
+    note = low_altitude_note(MODELS["px4-sih"], 1.0)  # 1 m on 0.8 m of vertical error: touched down
+    assert note is not None and "0.8 m" in note and "--altitude-m 2" in note and "optical-flow" in note
+    assert "\n" not in note
+    assert low_altitude_note(MODELS["px4-sih"], 2.0) is None  # the dry run's default helix
+    assert low_altitude_note(MODELS["optical-flow"], 1.0) is None  # a Clover's rangefinder height
+    assert low_altitude_note(MODELS["truth"], 0.5) is None and low_altitude_note(MODELS["px4-sih"], None) is None
+
+
+def test_fly_sitl_says_so_for_a_low_flight(tmp_path, capsys):
+    from clover_stsmc.cli import main
+
+    assert main(["fly", "--sitl", "--speed", "max", "--trajectory", "hover", "--altitude-m", "1",
+                 "--duration-s", "2", "--log", str(tmp_path / "f.csv"), "--quiet"]) in (0, 1)
+    err = capsys.readouterr().err
+    assert "px4-sih's vertical error is 0.8 m" in err and "may touch down" in err
