@@ -251,13 +251,13 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
             except (ValueError, AssertionError):
                 raise UserError(f"--speed takes a positive number or 'max', got {args.speed!r}")
         from sitl.scenario import load_scenario
+        from sitl.estimator import MODELS, low_altitude_note
         sc0 = load_scenario(args.sitl_scenario)
-        est, af = args.estimator or sc0.estimator.model, args.airframe or sc0.airframe
+        est_cfg = MODELS[args.estimator] if args.estimator else sc0.estimator
+        est, af = est_cfg.model, args.airframe or sc0.airframe
         log.info("simulated PX4: %s estimate, %s airframe, node on --pose %s%s", est, af, cfg.node.pose,
                  "" if (est, af) == ("truth", "clover4") else " (the clean simulator: --estimator truth --airframe clover4)")
-        from sitl.estimator import MODELS, low_altitude_note
-        note = low_altitude_note(MODELS[args.estimator] if args.estimator else sc0.estimator,
-                                 getattr(mission, "altitude_m", None))
+        note = low_altitude_note(est_cfg, mission.altitude_m)
         if note:
             log.warning("%s", note)
         if args.speed == "max":
@@ -265,8 +265,7 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
             if args.paper_disturbance:
                 sc = replace(sc, disturbance=replace(sc.disturbance, sinusoid_amplitude_mps2=(0.6, 0.4, 0.2)))
             if args.estimator:
-                from sitl.estimator import MODELS
-                sc = replace(sc, estimator=MODELS[args.estimator])
+                sc = replace(sc, estimator=est_cfg)
             if args.airframe:
                 sc = replace(sc, airframe=args.airframe)
             warm_kernels(cfg, [controller], sitl=True, camera=cfg.node.pose == "aruco")

@@ -103,8 +103,7 @@ def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: flo
     # that sets most of the tilt on PX4's EKF2 (docs/control-lag.md): with the widened layer in it,
     # it would pass C 1.4 on the dirty dry run, where C 1 already costs 1.54x the PID's tilt.
     base = replace(flown, lead_s=lead)
-    if eps_per_white > 0.0 and noise.white_std_m >= ADAPT.WHITE_CLEAN_M:
-        flown = replace(flown, eps_m=max(float(flown.eps_m), eps_per_white * noise.white_std_m))
+    flown = replace(flown, eps_m=max(float(flown.eps_m), ADAPT.noise_sized_eps(eps_per_white, noise.white_std_m)))
     flown_pred = D.predict_chatter(flown, lag, noise)
     des = D.design_gains(lag, noise, u_std_bound_mps2=u_std_bound_mps2, c1=float(flown.c1), lead_s=lead,
                          base=base)

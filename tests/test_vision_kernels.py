@@ -21,6 +21,57 @@ def grid(cam, step=3.7):
     return np.stack([u.ravel(), v.ravel()], axis=1)
 
 
+def reference_position_std(est, pc, img, R, err_px, known, R_mb) -> np.ndarray:
+    """The sigma's model in numpy, as the estimator computed it before vision/kernels.py (the
+    model is described there): what the kernel must give, to rounding."""
+    # The Jacobian in the camera's axes: with X_cam = R exp(-[w]x) (X - C), d X_cam / dw =
+    # [X_cam]x R and d X_cam / dC = -R, so J = A diag(R, R) with A the image Jacobian of the
+    # points in the camera (u = x/z, v = y/z). diag(R, R) is orthogonal: the covariance is
+    # worked out with A and turned into the map's axes at the end (G diag(R, R)^T).
+    n = len(pc)
+    iz = 1.0 / pc[:, 2]
+    uv = pc[:, :2] * iz[:, None]
+    u, v = uv[:, 0], uv[:, 1]
+    A = np.empty((n, 2, 6))
+    A[:, 0, 0] = A[:, 1, 1] = u * v
+    A[:, 1, 1] *= -1.0
+    A[:, 0, 1] = -1.0 - u * u
+    A[:, 1, 0] = 1.0 + v * v
+    A[:, 0, 2] = v
+    A[:, 1, 2] = -u
+    A[:, 0, 3] = A[:, 1, 4] = -iz
+    A[:, 0, 4] = A[:, 1, 3] = 0.0
+    A[:, 0, 5] = u * iz
+    A[:, 1, 5] = v * iz
+    f = est.cam.K[0, 0]
+    n_mk = n // 4
+    # Shrink directions: from each marker's centre in the image to its corners, one pixel
+    # (/ f) each, over the marker's 8 residuals.
+    im = img.reshape(n_mk, 4, 2)
+    sh = im - 0.25 * im.sum(axis=1, keepdims=True)
+    sh = (sh / np.maximum(np.sqrt((sh * sh).sum(axis=2, keepdims=True)), 1e-12)).reshape(n_mk, 8)
+    # The residual's independent part: the shrink it shows is the other term's, not noise.
+    res = (uv.reshape(n_mk, 8) - im.reshape(n_mk, 8)) * f
+    res -= (0.25 * (res * sh).sum(axis=1))[:, None] * sh
+    dof = 2 * n - (4 if known else 6) - n_mk
+    rms = math.sqrt(float((res * res).sum()) / dof) if dof > 0 else 0.0
+    sigma = max(rms, est.cfg.corner_noise_px) / f
+    A = A.reshape(-1, 6)
+    try:
+        Ai = np.linalg.inv(A.T @ A)
+    except np.linalg.LinAlgError:
+        return np.full(3, np.inf)
+    AB = Ai @ (sh.reshape(-1, 1) * A).reshape(n_mk, 8, 6).sum(axis=1).T * (
+        est.cfg.marker_shrink_px_320 * est.cam.width / 320.0 / f)
+    cov = sigma * sigma * Ai + AB @ AB.T
+    a = R_mb @ est.ext.t_body_m  # body origin = C - a; a turns with w
+    G = np.array([[0.0, -a[2], a[1], 1.0, 0.0, 0.0], [a[2], 0.0, -a[0], 0.0, 1.0, 0.0],
+                  [-a[1], a[0], 0.0, 0.0, 0.0, 1.0]])[[1, 0, 2]]  # map -> NED: x, y swapped, z negated
+    G[2] = -G[2]
+    G = np.hstack([G[:, :3] @ R.T, G[:, 3:] @ R.T])  # the map's parameters -> the camera's
+    return np.sqrt(np.maximum(((G @ cov) * G).sum(axis=1), 0.0))
+
+
 @pytest.mark.parametrize("D", [
     None,  # the Clover's 8 (rational)
     [0.1, -0.05, 0.001, -0.002],
@@ -118,12 +169,12 @@ def test_residuals_gate_and_sigma_equal_the_numpy_ones(known_tilt):
         R_mb, _ = est._body_from_R(R, tvec)
         std = VK.position_std(pc, img, R, R_mb, est._t_body, float(f), bool(known), est.cfg.corner_noise_px,
                               est.cfg.marker_shrink_px_320 * est.cam.width / 320.0)
-        want = est._position_std(pc_np, img, R, err, known, R_mb)
+        want = reference_position_std(est, pc_np, img, R, err, known, R_mb)
         assert np.allclose(std, want, rtol=1e-11, atol=0), (std, want)
         # One marker alone (the single-marker path's sigma).
         std1 = VK.position_std(np.ascontiguousarray(pc[:4]), np.ascontiguousarray(img[:1]), R, R_mb, est._t_body,
                                float(f), bool(known), est.cfg.corner_noise_px, 0.6)
-        assert np.allclose(std1, est._position_std(pc_np[:4], img[:1], R, err, known, R_mb), rtol=1e-9, atol=0)
+        assert np.allclose(std1, reference_position_std(est, pc_np[:4], img[:1], R, err, known, R_mb), rtol=1e-9, atol=0)
         checked += 1
     assert checked >= 8
 

@@ -114,6 +114,15 @@ def step(st: State, innov_m, dist_mps2, committed, t_s, flying, ceilings: Ceilin
 
 
 @njit(_nrt=False)
+def noise_sized_eps(eps_per_white: float, white_std_m: float) -> float:
+    """The observer's layer the noise asks for, in steps of EPS_STEP_M: eps_per_white x the white
+    part on a noisy pose; 0 (the configured eps stands) on a clean one or with the rule off."""
+    if eps_per_white <= 0.0 or white_std_m < WHITE_CLEAN_M:
+        return 0.0
+    return math.floor(eps_per_white * white_std_m / EPS_STEP_M + 0.5) * EPS_STEP_M
+
+
+@njit(_nrt=False)
 def _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, innov, dist, committed, t, flying,
           L_base, L_ratio, eps, eps_per_white):
     """step's arithmetic per vehicle and axis (a campaign's N = 1000 in numpy calls cost 12-15 % of
@@ -147,9 +156,7 @@ def _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, i
             if new != level[i, j]:
                 level[i, j] = new
                 changed = True
-            e = 0.0
-            if eps_per_white[i, j] > 0.0 and white_var[i, j] >= clean_var:
-                e = math.floor(eps_per_white[i, j] * math.sqrt(white_var[i, j]) / EPS_STEP_M + 0.5) * EPS_STEP_M
+            e = noise_sized_eps(eps_per_white[i, j], math.sqrt(white_var[i, j]))
             if e != eps[i, j]:
                 eps[i, j] = e
                 changed = True

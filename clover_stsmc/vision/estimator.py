@@ -105,7 +105,7 @@ class EstimatorConfig:
     consensus_fraction: float = 0.5
     consensus_min_seen: int = 3
     dictionary_probe_every_s: float = 1.0  # while no map marker is seen, try the other dictionaries this often
-    # The claimed sigma's corner error model (see PoseEstimator._position_std): independent noise in
+    # The claimed sigma's corner error model (see vision/kernels.py, position_std): independent noise in
     # the frame's pixels; the common shrink in pixels of a 320 px wide frame, scaled with the width
     # (a lens's blur spans more pixels of a finer frame: 0.6 px fits rendered 320x240 frames, 1.2 px
     # OpenCV's 640x480 tutorial photos).
@@ -598,70 +598,3 @@ class PoseEstimator:
         std = VK.position_std(pc, img, R_cm, R_mb, self._t_body, float(self.cam.K[0, 0]), bool(known),
                               float(self.cfg.corner_noise_px), self.cfg.marker_shrink_px_320 * self.cam.width / 320.0)
         return VisionPose(t_s, p_map, R_mb, ENU_NED @ p_map, ENU_NED @ R_mb, n, ids, err_px, std, known)
-
-    def _position_std(self, pc, img, R, err_px, known, R_mb) -> np.ndarray:
-        """The model of the sigma, in numpy: what vision/kernels.py's position_std computes in a flight
-        (the same figures to rounding; tests/test_vision_kernels.py holds them together).
-
-        1-sigma of the body origin in NED, from two corner error sources:
-
-        * independent noise per corner coordinate: the residual's RMS corrected for the
-          parameters fitted (4 corners of one marker leave 2 of 8 residuals), floored at
-          corner_noise_px, which a residual near zero does not disprove;
-        * a common shrink or swell of each marker along its diagonals (threshold and corner
-          refinement place all four corners of a square a fraction of a pixel inward together).
-          The residual cannot see it; over many markers it averages out of the pose, but one
-          marker's size is its only range cue, so it goes straight into the distance. In pixels
-          of a 320 px wide frame, scaled with the width.
-
-        Propagated through the Gauss-Newton Jacobian with the camera pose as its centre C and a
-        small rotation w (X_cam = R exp(-[w]x) (X - C)), then to the body origin (the camera's
-        lever arm turns with w) and to NED. The two figures were fitted against truth on rendered
-        frames (one marker at 0.6-2 m, clean and noisy) and on OpenCV's four tutorial photos (each
-        marker against OpenCV's board pose); tests/test_vision_faults.py holds both."""
-        # The Jacobian in the camera's axes: with X_cam = R exp(-[w]x) (X - C), d X_cam / dw =
-        # [X_cam]x R and d X_cam / dC = -R, so J = A diag(R, R) with A the image Jacobian of the
-        # points in the camera (u = x/z, v = y/z). diag(R, R) is orthogonal: the covariance is
-        # worked out with A and turned into the map's axes at the end (G diag(R, R)^T).
-        n = len(pc)
-        iz = 1.0 / pc[:, 2]
-        uv = pc[:, :2] * iz[:, None]
-        u, v = uv[:, 0], uv[:, 1]
-        A = np.empty((n, 2, 6))
-        A[:, 0, 0] = A[:, 1, 1] = u * v
-        A[:, 1, 1] *= -1.0
-        A[:, 0, 1] = -1.0 - u * u
-        A[:, 1, 0] = 1.0 + v * v
-        A[:, 0, 2] = v
-        A[:, 1, 2] = -u
-        A[:, 0, 3] = A[:, 1, 4] = -iz
-        A[:, 0, 4] = A[:, 1, 3] = 0.0
-        A[:, 0, 5] = u * iz
-        A[:, 1, 5] = v * iz
-        f = self.cam.K[0, 0]
-        n_mk = n // 4
-        # Shrink directions: from each marker's centre in the image to its corners, one pixel
-        # (/ f) each, over the marker's 8 residuals.
-        im = img.reshape(n_mk, 4, 2)
-        sh = im - 0.25 * im.sum(axis=1, keepdims=True)
-        sh = (sh / np.maximum(np.sqrt((sh * sh).sum(axis=2, keepdims=True)), 1e-12)).reshape(n_mk, 8)
-        # The residual's independent part: the shrink it shows is the other term's, not noise.
-        res = (uv.reshape(n_mk, 8) - im.reshape(n_mk, 8)) * f
-        res -= (0.25 * (res * sh).sum(axis=1))[:, None] * sh
-        dof = 2 * n - (4 if known else 6) - n_mk
-        rms = math.sqrt(float((res * res).sum()) / dof) if dof > 0 else 0.0
-        sigma = max(rms, self.cfg.corner_noise_px) / f
-        A = A.reshape(-1, 6)
-        try:
-            Ai = np.linalg.inv(A.T @ A)
-        except np.linalg.LinAlgError:
-            return np.full(3, np.inf)
-        AB = Ai @ (sh.reshape(-1, 1) * A).reshape(n_mk, 8, 6).sum(axis=1).T * (
-            self.cfg.marker_shrink_px_320 * self.cam.width / 320.0 / f)
-        cov = sigma * sigma * Ai + AB @ AB.T
-        a = R_mb @ self.ext.t_body_m  # body origin = C - a; a turns with w
-        G = np.array([[0.0, -a[2], a[1], 1.0, 0.0, 0.0], [a[2], 0.0, -a[0], 0.0, 1.0, 0.0],
-                      [-a[1], a[0], 0.0, 0.0, 0.0, 1.0]])[[1, 0, 2]]  # map -> NED: x, y swapped, z negated
-        G[2] = -G[2]
-        G = np.hstack([G[:, :3] @ R.T, G[:, 3:] @ R.T])  # the map's parameters -> the camera's
-        return np.sqrt(np.maximum(((G @ cov) * G).sum(axis=1), 0.0))

@@ -181,9 +181,26 @@ def _inverse(M):
 
 @njit
 def position_std(pc, img, R, R_mb, t_body, f, known, corner_noise_px, shrink_px):
-    """1-sigma (N, E, D) of the body origin: PoseEstimator._position_std's model (read its
-    docstring), the same figures to rounding. `shrink_px` is the marker shrink in this frame's
-    pixels; `img` (M, 4, 2) normalized, `pc` (M*4, 3) the points in the camera."""
+    """1-sigma (N, E, D) of the body origin. `shrink_px` is the marker shrink in this frame's
+    pixels; `img` (M, 4, 2) normalized, `pc` (M*4, 3) the points in the camera; a loop over the
+    corners (tests/test_vision_kernels.py holds it to the same model in numpy, to rounding).
+
+    Two corner error sources:
+
+    * independent noise per corner coordinate: the residual's RMS corrected for the
+      parameters fitted (4 corners of one marker leave 2 of 8 residuals), floored at
+      corner_noise_px, which a residual near zero does not disprove;
+    * a common shrink or swell of each marker along its diagonals (threshold and corner
+      refinement place all four corners of a square a fraction of a pixel inward together).
+      The residual cannot see it; over many markers it averages out of the pose, but one
+      marker's size is its only range cue, so it goes straight into the distance. In pixels
+      of a 320 px wide frame, scaled with the width.
+
+    Propagated through the Gauss-Newton Jacobian with the camera pose as its centre C and a
+    small rotation w (X_cam = R exp(-[w]x) (X - C)), then to the body origin (the camera's
+    lever arm turns with w) and to NED. The two figures were fitted against truth on rendered
+    frames (one marker at 0.6-2 m, clean and noisy) and on OpenCV's four tutorial photos (each
+    marker against OpenCV's board pose); tests/test_vision_faults.py holds both."""
     n = pc.shape[0]
     n_mk = n // 4
     A = np.empty((2 * n, 6))
