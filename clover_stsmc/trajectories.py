@@ -25,8 +25,15 @@ class Sample:
 
 
 def _t(t):
+    """(t, scalar): a float for one time, else an array. The node samples one time a tick, 10 ms
+    apart, and each numpy call on a 0-d array costs ~1 us warm but 10-25 us on a core whose caches
+    the idle between ticks emptied (docs/install.md, "CPU budget"): one time is computed in floats."""
+    if isinstance(t, (float, int)):
+        return float(t), True
     arr = np.asarray(t, dtype=float)
-    return arr, arr.ndim == 0
+    if arr.ndim == 0:
+        return float(arr), True
+    return arr, False
 
 
 def _stack(x, y, z, scalar):
@@ -53,6 +60,8 @@ class Hover(Trajectory):
 
     def sample(self, t) -> Sample:
         t, scalar = _t(t)
+        if scalar:
+            return Sample(np.array(self.point_ned_m, dtype=float), np.zeros(3), np.zeros(3))
         p = np.broadcast_to(np.asarray(self.point_ned_m, float), t.shape + (3,)).copy()
         return Sample(p, np.zeros_like(p), np.zeros_like(p))
 
@@ -72,8 +81,12 @@ class Helix(Trajectory):
         t, scalar = _t(t)
         a, b, w = self.radius_m, self.pitch_m, self.omega_rad_s
         th = w * t + self.phase_rad
-        c, s = np.cos(th), np.sin(th)
         cx, cy, cz = self.center_ned_m
+        if scalar:  # the node's tick: floats, one array per output (see _scalar)
+            c, s = math.cos(th), math.sin(th)
+            return Sample(np.array((cx + a * c, cy + a * s, cz - b * w * t)),
+                          np.array((-a * w * s, a * w * c, -b * w)), np.array((-a * w * w * c, -a * w * w * s, 0.0)))
+        c, s = np.cos(th), np.sin(th)
         zero = np.zeros_like(t)
         pos = _stack(cx + a * c, cy + a * s, cz - b * w * t, scalar)
         vel = _stack(-a * w * s, a * w * c, -b * w + zero, scalar)
@@ -98,6 +111,11 @@ class FigureEight(Trajectory):
         t, scalar = _t(t)
         a, w = self.half_width_m, self.omega_rad_s
         cx, cy, cz = self.center_ned_m
+        if scalar:
+            s1, c1 = math.sin(w * t), math.cos(w * t)
+            s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+            return Sample(np.array((cx + a * s1, cy + 0.5 * a * s2, cz)), np.array((a * w * c1, a * w * c2, 0.0)),
+                          np.array((-a * w * w * s1, -2 * a * w * w * s2, 0.0)))
         s1, c1 = np.sin(w * t), np.cos(w * t)
         s2, c2 = np.sin(2 * w * t), np.cos(2 * w * t)
         zero = np.zeros_like(t)
@@ -164,7 +182,7 @@ class Waypoints(Trajectory):
 
 
 def _smoothstep5(tau):
-    tau = np.clip(tau, 0.0, 1.0)
+    tau = min(max(tau, 0.0), 1.0) if isinstance(tau, float) else np.clip(tau, 0.0, 1.0)
     s = tau**3 * (10 - 15 * tau + 6 * tau**2)
     ds = 30 * tau**2 * (1 - tau) ** 2
     dds = 60 * tau * (1 - tau) * (1 - 2 * tau)
@@ -194,6 +212,8 @@ class RampIn(Trajectory):
         inner = self.inner.sample(t)
         s, ds, dds = _smoothstep5(t / self.ramp_s)
         T = self.ramp_s
+        if scalar and s == 1.0:  # joined: the inner trajectory as it is (ds = dds = 0 there)
+            return inner
         if not scalar:
             s, ds, dds = (np.asarray(x)[..., None] for x in (s, ds, dds))
         d = inner.pos_m - self.p0

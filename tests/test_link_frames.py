@@ -88,3 +88,51 @@ def test_unread_telemetry_is_dropped_undecoded_and_still_keeps_the_link_alive():
             assert link.skipped == skipped and {"RC_CHANNELS", "HIGHRES_IMU"} <= seen_all
         finally:
             link.close()
+
+
+def test_attitude_read_from_its_frame_is_the_decoded_attitude():
+    # ATTITUDE (100 a second) skips pymavlink's decode when no listener wants it: fed the same
+    # frames, that link must hold what a link decoding everything holds: a payload MAVLink 2 cut
+    # short (zero rates), a duplicate stamp, one from the past, a NaN, another system's.
+    from pymavlink import mavutil
+
+    attitudes = [(1000, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03), (1010, 0.11, -0.21, 0.31, 0.0, 0.0, 0.0),
+                 (1010, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0), (1005, 0.6, 0.6, 0.6, 0.0, 0.0, 0.0),
+                 (1020, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0), (1030, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                 (1040, -0.12, 0.22, -3.1, 0.0, 0.0, 1.5)]
+    links, senders = [], []
+    try:
+        for everything in (False, True):
+            port = free_udp_port()
+            link = Link(f"udpin:127.0.0.1:{port}")
+            if everything:
+                link.listeners.append(lambda msg, now: None)  # selfcheck's kind: every message decoded
+            links.append(link)
+            senders.append(mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                                      source_component=1))
+        stranger = [M.MAVLink(None, srcSystem=7, srcComponent=1) for _ in links]
+        for k, (link, tx) in enumerate(zip(links, senders)):
+            tx.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY)
+            t0 = time.monotonic()
+            while link.target_system is None and time.monotonic() - t0 < 5.0:
+                link.poll(time.monotonic())
+                time.sleep(0.005)
+            assert link.target_system == 1
+        history = []
+        for a in attitudes:
+            for link, tx, other in zip(links, senders, stranger):
+                tx.mav.attitude_send(*a)
+                tx.write(M.MAVLink_attitude_message(a[0] + 500, 1.0, 1.0, 1.0, 0, 0, 0).pack(other))
+                time.sleep(0.002)
+                link.poll(time.monotonic())
+            history.append([(tel.boot_ms, tel.roll_rad, tel.pitch_rad, tel.yaw_rad)
+                            for tel in (lk.tel for lk in links)])
+        fast, decoded_all = links
+        assert fast._fast_attitude and not decoded_all._fast_attitude
+        assert all(h[0] == h[1] for h in history), history
+        assert [x[1:] for x in fast.attitude_history] == [x[1:] for x in decoded_all.attitude_history]
+        assert fast.tel.boot_ms == 1040 and abs(fast.tel.yaw_rad - -3.1) < 1e-6  # float32 on the wire
+        assert len(fast.attitude_history) == 4  # 1000, 1010, 1030, 1040: not the duplicate, the past, the NaN
+    finally:
+        for c in links + senders:
+            c.close()

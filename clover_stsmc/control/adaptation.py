@@ -113,6 +113,36 @@ def step(st: State, innov_m, dist_mps2, committed, t_s, flying, ceilings: Ceilin
     return st
 
 
+def step_after_measure(st: State, prior, drag_per_s, gate_innov_m, raw_offset_m, committed, t_s, frozen,
+                       ceilings: Ceilings) -> State:
+    """`step` as the flight core calls it after committing measurements, in one compiled call: the
+    innovations are gate_innov_m (+ raw_offset_m, or None), the disturbance the whole one the law
+    cancels, prior[2] - drag_per_s x prior[1], flying = not frozen. The same arithmetic as step on
+    those arrays (the same bits); one call instead of six small numpy ones, each of which costs
+    10-25 us on a core whose caches the 10 ms between ticks emptied."""
+    has_offset = raw_offset_m is not None
+    if _step_after_measure(st.prev_innov_m, st.white_var_m2, st.prev_dist_mps2, st.rate_lp_mps3, st.rate_held_mps3,
+                           st.level, st.last_t_s, prior, drag_per_s, gate_innov_m,
+                           raw_offset_m if has_offset else gate_innov_m, has_offset, committed, t_s, frozen,
+                           ceilings.L_base, ceilings.L_ratio, st.eps_m, ceilings.eps_per_white):
+        st.changed = True
+    return st
+
+
+@njit
+def _step_after_measure(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, prior, drag, gate_innov,
+                        raw_offset, has_offset, committed, t, frozen, L_base, L_ratio, eps, eps_per_white):
+    n = committed.shape[0]
+    innov, dist, flying = np.empty((n, 3)), np.empty((n, 3)), np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        flying[i] = not frozen[i]
+        for j in range(3):
+            innov[i, j] = gate_innov[i, j] + raw_offset[i, j] if has_offset else gate_innov[i, j]
+            dist[i, j] = prior[2, i, j] - drag[i, j] * prior[1, i, j]
+    return _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, innov, dist, committed, t,
+                 flying, L_base, L_ratio, eps, eps_per_white)
+
+
 @njit(_nrt=False)
 def noise_sized_eps(eps_per_white: float, white_std_m: float) -> float:
     """The observer's layer the noise asks for, in steps of EPS_STEP_M: eps_per_white x the white

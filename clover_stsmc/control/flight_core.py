@@ -33,7 +33,7 @@ and copying it every tick would cost more than the control law. Callers keep the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
@@ -410,12 +410,33 @@ def _apply(now, frozen, t_armed, att_q, att_fresh, sp_q, sp_thrust, sp_u, hover,
     state[1] = min(state[1] + 1, h)
 
 
+def _with_observer(law, obs):
+    """The law's state with the observer replaced: its class called on its fields (dataclasses.replace
+    looks the fields up anew every call, ~10 us a tick)."""
+    names = _LAW_FIELDS.get(type(law))
+    if names is None:
+        names = _LAW_FIELDS[type(law)] = _later_fields(law)
+    return type(law)(obs, *[getattr(law, f) for f in names])
+
+
+_LAW_FIELDS: dict = {}
+
+
+def _later_fields(law) -> tuple:
+    names = tuple(f.name for f in fields(law))
+    if names[0] != "observer":
+        raise TypeError(f"{type(law).__name__}: the observer must be its first field")
+    return names[1:]
+
+
 def _vec(x, n: int, dtype) -> np.ndarray:
-    """x as an (n,) array of dtype: the node's (1,) arrays as they come (np.broadcast_to(np.asarray())
-    costs ~6 us a call, five calls a tick), anything else broadcast."""
-    if type(x) is np.ndarray and x.shape == (n,) and x.dtype == dtype:
+    """x as an (n,) C-contiguous writeable array of dtype: the node's (1,) arrays as they come
+    (np.broadcast_to(np.asarray()) costs ~6 us a call, five calls a tick), anything else copied into
+    one. Always that one array type: a read-only or strided array is another type to the kernels,
+    compiled on its first call, which the warm-up would not have made."""
+    if type(x) is np.ndarray and x.shape == (n,) and x.dtype == dtype and x.flags.c_contiguous and x.flags.writeable:
         return x
-    return np.broadcast_to(np.asarray(x, dtype), (n,))
+    return np.array(np.broadcast_to(np.asarray(x, dtype), (n,)))
 
 
 # ---------------------------------------------------------------------------------------- shell
@@ -426,17 +447,16 @@ def measure(core: Core, gains: ObserverGains, t_s, pos_ned_m, valid, frozen, p: 
     adaptation's clean-pose test then sees the published pose's white part, not the filter's."""
     n = core.n
     committed = np.zeros(n, dtype=np.bool_)
-    _measure(_vec(t_s, n, np.float64), np.ascontiguousarray(pos_ned_m, dtype=float),
-             _vec(valid, n, np.bool_), _vec(frozen, n, np.bool_),
+    t_s, frozen = _vec(t_s, n, np.float64), _vec(frozen, n, np.bool_)
+    _measure(t_s, np.ascontiguousarray(pos_ned_m, dtype=float), _vec(valid, n, np.bool_), frozen,
              p.resync_m, _anchor(core), _ring(core), gains.record(), (core.last_meas_t_s, core.meas_period_s),
              (core.dist_lp_mps2, core.dist_lp_set), core.resyncs, core.gate_innov_m, committed)
-    if core.adapt is not None and committed.any():
+    if core.adapt is not None:
         # The rate of the whole disturbance the law cancels (the state plus the modelled drag): a gust
         # moves both; with the drag modelled the state alone moves less and L would rise less.
-        dist = core.prior[2] - gains.drag_per_s * core.prior[1]
-        innov = core.gate_innov_m if raw_offset_m is None else core.gate_innov_m + raw_offset_m
-        ADAPT.step(core.adapt, innov, dist, committed, _vec(t_s, n, np.float64),
-                   ~_vec(frozen, n, np.bool_), core.adapt_ceilings)
+        ADAPT.step_after_measure(core.adapt, core.prior, gains.drag_per_s, core.gate_innov_m,
+                                 None if raw_offset_m is None else np.ascontiguousarray(raw_offset_m, dtype=float),
+                                 committed, t_s, frozen, core.adapt_ceilings)
     return core
 
 
@@ -454,7 +474,7 @@ def control(core: Core, ctrl, now_s: float, ref: Reference, yaw_rad, gating: Gat
              (core.dist_lp_mps2, core.dist_lp_set), (core.hover_thrust, core.hover_t_s), est, innov, hold)
     ctrl.limits.hover_thrust[:] = core.hover_thrust
     obs = ObserverState(est[0], est[1], est[2])
-    law, out = ctrl.step(replace(core.law, observer=obs), obs.pos_m, ref, yaw_rad, dt_s, hold, observe=False,
+    law, out = ctrl.step(_with_observer(core.law, obs), obs.pos_m, ref, yaw_rad, dt_s, hold, observe=False,
                          innovation_m=innov)
     core.law = law
     sp = out.setpoint

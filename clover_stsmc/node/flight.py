@@ -62,6 +62,12 @@ OSC_RECOVERING_M = 0.5
 
 log = logging.getLogger(__name__)
 _ONE = np.ones(1, dtype=bool)  # "valid" for the one vehicle's pose (read-only use)
+# Shared by every tick, so nothing may write into them; left writeable all the same, since a
+# read-only array is another type to the compiled kernels (a compile in flight).
+_NONE = np.zeros(1, dtype=bool)
+_ZERO13 = np.zeros((1, 3))
+_CONTROL_KEYS = tuple(tuple(k.format(a=a) for a in "xyz") for k in (
+    "ref_{a}_m", "ref_v{a}_mps", "est_{a}_m", "est_v{a}_mps", "dist_{a}_mps2", "s_{a}", "u_cmd_{a}_mps2", "u_{a}_mps2"))
 
 
 @dataclass
@@ -118,6 +124,7 @@ class Node:
         self.ctrl = None
         self.plan: FlightPlan | None = None
         self.t_armed = None
+        self._t_armed_arr = np.array([-math.inf])  # (1,) for the core's gating; rebuilt when t_armed moves
         self.home_yaw = 0.0
         self.yaw_sp_rad: float | None = None  # NED heading to hold in flight; None: the take-off heading
         self.hover_thrust = cfg.control.limits.hover_thrust
@@ -257,12 +264,13 @@ class Node:
                 self.core = FC.start(self.ctrl, m.t_s, [m.pos_ned_m])
             else:
                 if frozen is None:
-                    frozen = np.array([self._frozen()])
+                    frozen = _ONE if self._frozen() else _NONE
                 pos = np.array([m.pos_ned_m], dtype=float)
+                t_s = np.array([m.t_s])  # (1,) as the core takes it: a float is broadcast, at twice the cost
                 if m.raw_ned_m is None:
-                    FC.measure(self.core, self.ctrl.observer_gains, m.t_s, pos, _ONE, frozen, self.fc_params)
+                    FC.measure(self.core, self.ctrl.observer_gains, t_s, pos, _ONE, frozen, self.fc_params)
                 else:  # a filtered pose (the velocity blend): the adaptation's clean-pose test on the published one
-                    FC.measure(self.core, self.ctrl.observer_gains, m.t_s, pos, _ONE, frozen, self.fc_params,
+                    FC.measure(self.core, self.ctrl.observer_gains, t_s, pos, _ONE, frozen, self.fc_params,
                                raw_offset_m=np.array([m.raw_ned_m], dtype=float) - pos)
             if m.raw_ned_m is not None and self.core.last_meas_t_s[0] == m.t_s:  # committed
                 # the tracking score on the position as published, not on the node's filtering of it
@@ -594,6 +602,9 @@ class Node:
         return self.core.anchor_meas_m[0, 2] > self.plan.home_ned_m[2] - 0.05
 
     def _control(self, now: float, hold: bool = False):
+        # One vehicle's (1, .) arrays are built from constants where they can be: each small numpy
+        # call costs 10-25 us on a core whose caches the idle between ticks emptied
+        # (docs/install.md, "CPU budget").
         frozen = self._frozen()
         if hold and self.last_sp is not None:
             t_plan = self._hold_t
@@ -601,16 +612,19 @@ class Node:
             t_plan = self._flight_time(now)
             self._hold_t = t_plan
         ref_s = self.plan.sample(t_plan)
-        zero = np.zeros((1, 3))
-        ref = Reference(ref_s.pos_m[None], zero if hold else ref_s.vel_mps[None], zero if hold else ref_s.acc_mps2[None])
+        ref = Reference(ref_s.pos_m[None], _ZERO13 if hold else ref_s.vel_mps[None],
+                        _ZERO13 if hold else ref_s.acc_mps2[None])
         tel = self.link.tel
         attitude = FC.Attitude(np.array([euler_to_quat(tel.roll_rad, tel.pitch_rad, tel.yaw_rad)]),
-                               np.array([now - tel.attitude_t <= ATTITUDE_FRESH_S]))
+                               _ONE if now - tel.attitude_t <= ATTITUDE_FRESH_S else _NONE)
         # the attitude PX4 reports beside the setpoints: what `clover-stsmc design` fits the inner loop on
-        self.row["roll_rad"], self.row["pitch_rad"] = tel.roll_rad, tel.pitch_rad
-        self.row["attitude_age_s"] = now - tel.attitude_t
-        gating = FC.Gating(np.array([frozen]), np.array([self.state in OWNING]),
-                           np.array([-math.inf if self.t_armed is None else self.t_armed]))
+        row = self.row
+        row["roll_rad"], row["pitch_rad"] = tel.roll_rad, tel.pitch_rad
+        row["attitude_age_s"] = now - tel.attitude_t
+        t_armed = -math.inf if self.t_armed is None else self.t_armed
+        if self._t_armed_arr[0] != t_armed:
+            self._t_armed_arr = np.array([t_armed])
+        gating = FC.Gating(_ONE if frozen else _NONE, _ONE if self.state in OWNING else _NONE, self._t_armed_arr)
         yaw = self.home_yaw if self.yaw_sp_rad is None else self.yaw_sp_rad
         self.core, out = FC.control(self.core, self.ctrl, now, ref, np.array([yaw]), gating, attitude,
                                     self.stats.period_s, self.fc_params)
@@ -621,23 +635,24 @@ class Node:
             raise FloatingPointError(f"the controller gave a non-finite setpoint (thrust {thrust}, estimate "
                                      f"{np.round(est.pos_m[0], 3).tolist()} m)")
         self._send(now, out.q[0], thrust)
+        ref_pos = ref_s.pos_m.tolist()
         if self.state == FLY:
-            given = self.core.anchor_meas_m[0] + self.published_offset_m  # the pose as published
-            self.errors_m.append(float(np.linalg.norm(given - ref_s.pos_m)))
-        self._log_control(ref_s, out, thrust)
+            given = (self.core.anchor_meas_m[0] + self.published_offset_m).tolist()  # the pose as published
+            self.errors_m.append(math.dist(given, ref_pos))
+        self._log_control(ref_pos, ref_s, out, thrust)
 
-    def _log_control(self, ref_s, out: FC.Output, thrust: float):
+    def _log_control(self, ref_pos: list, ref_s, out: FC.Output, thrust: float):
         r, est, c = self.row, out.estimate, out.control
-        for k, a in enumerate("xyz"):
-            r[f"ref_{a}_m"], r[f"ref_v{a}_mps"] = ref_s.pos_m[k], ref_s.vel_mps[k]
-            r[f"est_{a}_m"], r[f"est_v{a}_mps"] = est.pos_m[0, k], est.vel_mps[0, k]
-            r[f"dist_{a}_mps2"] = est.dist_mps2[0, k]
-            r[f"s_{a}"], r[f"u_cmd_{a}_mps2"] = c.sliding[0, k], c.u_cmd_mps2[0, k]
-            r[f"u_{a}_mps2"] = out.u_applied_mps2[0, k]
-        r["roll_sp_rad"], r["pitch_sp_rad"], r["yaw_sp_rad"] = c.setpoint.rpy_rad[0]
+        # Python floats from one tolist() per array: a numpy scalar per item costs more to take and to format.
+        values = (ref_pos, ref_s.vel_mps.tolist(), est.pos_m[0].tolist(), est.vel_mps[0].tolist(),
+                  est.dist_mps2[0].tolist(), c.sliding[0].tolist(), c.u_cmd_mps2[0].tolist(),
+                  out.u_applied_mps2[0].tolist())
+        for keys, v in zip(_CONTROL_KEYS, values):
+            r[keys[0]], r[keys[1]], r[keys[2]] = v
+        r["roll_sp_rad"], r["pitch_sp_rad"], r["yaw_sp_rad"] = c.setpoint.rpy_rad[0].tolist()
         r["thrust_sp"] = thrust
         r["hover_thrust"] = float(self.core.hover_thrust[0])
-        r["est_error_m"] = float(np.linalg.norm(est.pos_m[0] - ref_s.pos_m))
+        r["est_error_m"] = math.dist(values[2], ref_pos)
 
     def _send(self, now: float, q, thrust: float):
         self.last_sp = (tuple(float(x) for x in q), float(thrust))

@@ -40,6 +40,18 @@ MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 HEADER_V1, HEADER_V2, SIGNATURE_LEN = 6, 10, 13
 
 
+ATTITUDE_ID = 30  # MAVLINK_MSG_ID_ATTITUDE
+ATTITUDE_PAYLOAD = struct.Struct("<Iffffff")  # time_boot_ms, roll, pitch, yaw and the three rates
+
+
+def attitude_fields(frame) -> tuple:
+    """(time_boot_ms, roll, pitch, yaw, ...) of an ATTITUDE frame whose CRC take_frames checked:
+    the payload unpacked in place, with the zeros MAVLink 2 trims off its end put back."""
+    hdr = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
+    payload = bytes(frame[hdr:hdr + frame[1]])
+    return ATTITUDE_PAYLOAD.unpack(payload + bytes(ATTITUDE_PAYLOAD.size - len(payload)))
+
+
 def msg_ids(names) -> frozenset:
     return frozenset(getattr(M, f"MAVLINK_MSG_ID_{n}") for n in names)
 
@@ -189,6 +201,7 @@ class Link:
         self._listener_wants: dict = {}  # listener -> the message ids it reads (see listen)
         self._wanted: frozenset | None = None  # ids decoded; None: every message
         self._wanted_for = None  # the listeners _wanted was worked out for
+        self._fast_attitude = False  # ATTITUDE read from its frame (see poll); set with _wanted
         self._signed = signing_key is not None
         self._rx = bytearray()  # received bytes not yet framed (a serial or TCP read ends anywhere)
         self.skipped = 0  # frames dropped undecoded: nobody reads them
@@ -210,6 +223,9 @@ class Link:
             self._ts_sent[ts1] = now
             self.conn.mav.timesync_send(0, ts1)
         wanted = self._wanted_ids()
+        # ATTITUDE, 100 a second, is read straight from its frame when no listener wants it: its
+        # decode into a pymavlink message cost ~90 us a message here (docs/install.md, "CPU budget").
+        fast_attitude = self._fast_attitude
         mav = self.conn.mav
         for _ in range(2000):  # reads: a datagram each on UDP, what is waiting on serial and TCP
             try:
@@ -221,6 +237,12 @@ class Link:
             self._rx += data
             for msg_id, sysid, frame in take_frames(self._rx):
                 if frame is None:
+                    continue
+                if fast_attitude and msg_id == ATTITUDE_ID:
+                    if sysid == self.target_system:
+                        self.tel.rx_t = now
+                        t_ms, roll, pitch, yaw = attitude_fields(frame)[:4]
+                        self._on_attitude(t_ms, roll, pitch, yaw, now)
                     continue
                 if wanted is not None and msg_id not in wanted:
                     # Still proof the autopilot is there (its CRC held; unsigned links only).
@@ -248,6 +270,7 @@ class Link:
             wants = [self._listener_wants.get(fn) for fn in self.listeners]
             self._wanted = None if self._signed or any(w is None for w in wants) else \
                 msg_ids(HANDLED).union(*wants)
+            self._fast_attitude = self._wanted is not None and not any(ATTITUDE_ID in w for w in wants)
         return self._wanted
 
     def _handle(self, msg, now: float):
@@ -286,21 +309,7 @@ class Link:
                 self._ts_sent.clear()
             return
         if kind == "ATTITUDE":
-            vals = (msg.roll, msg.pitch, msg.yaw)
-            if all(math.isfinite(v) for v in vals):
-                if msg.time_boot_ms + 5000 < self.tel.boot_ms:  # time went backwards: it rebooted
-                    self.tel.reboots += 1
-                elif msg.time_boot_ms <= self.tel.boot_ms:
-                    return  # a duplicate, or overtaken on the way: the newer one is already in
-                # Stamped by its own clock (PX4's boot time through TIMESYNC) when we have it,
-                # so link latency does not age the attitude the observer's input is built from.
-                t_att = now
-                if self.px4_offset_s is not None:
-                    t_att = min(now, msg.time_boot_ms * 1e-3 - self.px4_offset_s)
-                self.attitude_history.append((t_att, msg.roll, msg.pitch))
-                self.tel.attitude_t = now
-                self.tel.roll_rad, self.tel.pitch_rad, self.tel.yaw_rad = vals
-                self.tel.boot_ms = msg.time_boot_ms
+            self._on_attitude(msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw, now)
         elif kind == "LOCAL_POSITION_NED":
             vals = (msg.x, msg.y, msg.z)
             if all(math.isfinite(v) for v in vals):
@@ -326,6 +335,23 @@ class Link:
             if pc is not None and msg.result != M.MAV_RESULT_IN_PROGRESS:
                 pc.result = msg.result
                 self.done[msg.command] = self.pending.pop(msg.command)
+
+    def _on_attitude(self, time_boot_ms: int, roll: float, pitch: float, yaw: float, now: float):
+        if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
+            return
+        if time_boot_ms + 5000 < self.tel.boot_ms:  # time went backwards: it rebooted
+            self.tel.reboots += 1
+        elif time_boot_ms <= self.tel.boot_ms:
+            return  # a duplicate, or overtaken on the way: the newer one is already in
+        # Stamped by its own clock (PX4's boot time through TIMESYNC) when we have it,
+        # so link latency does not age the attitude the observer's input is built from.
+        t_att = now
+        if self.px4_offset_s is not None:
+            t_att = min(now, time_boot_ms * 1e-3 - self.px4_offset_s)
+        self.attitude_history.append((t_att, roll, pitch))
+        self.tel.attitude_t = now
+        self.tel.roll_rad, self.tel.pitch_rad, self.tel.yaw_rad = roll, pitch, yaw
+        self.tel.boot_ms = time_boot_ms
 
     # ------------------------------------------------------------------ send
     def command(self, now: float, command: int, *params):

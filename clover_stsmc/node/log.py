@@ -28,6 +28,11 @@ COLUMNS = (
 
 
 class FlightLog:
+    """Rows are kept as given and formatted when they are flushed, a second's worth at a time: the
+    disk holds the same rows at the same moments, and the formatting (58 columns) runs as one warm
+    loop instead of once per tick on a core whose caches the idle 10 ms between ticks emptied
+    (docs/install.md, "CPU budget": 55 -> 8 us a tick)."""
+
     FLUSH_S = 1.0
 
     def __init__(self, path: Path):
@@ -42,14 +47,18 @@ class FlightLog:
         self.f.flush()
         self._last_flush = -math.inf
         self.rows = 0
+        self._pending: list[dict] = []
 
     def write(self, row: dict, now: float, force_flush: bool = False):
-        self.w.writerow([_fmt(row.get(c, "")) for c in COLUMNS])
+        self._pending.append(row.copy())  # the caller may go on changing its dict
         self.rows += 1
         if force_flush or now - self._last_flush >= self.FLUSH_S:
             self.flush(now)
 
     def flush(self, now: float | None = None):
+        if self._pending:
+            rows, self._pending = self._pending, []
+            self.w.writerows([[_fmt(r.get(c, "")) for c in COLUMNS] for r in rows])
         self.f.flush()
         if now is not None:
             self._last_flush = now
@@ -59,7 +68,7 @@ class FlightLog:
 
     def close(self):
         if not self.f.closed:
-            self.f.flush()
+            self.flush()
             self.f.close()
 
 

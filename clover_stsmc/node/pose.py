@@ -320,6 +320,8 @@ class ArucoPose:
                 self._error = exc
 
     def _take(self) -> list[PoseMeasurement]:
+        if not self._ready and self._error is None:  # most ticks (100 Hz against 40 fps): no lock to take
+            return []
         with self._lock:
             ready, error = list(self._ready), self._error
             self._ready.clear()
