@@ -40,7 +40,7 @@ MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 HEADER_V1, HEADER_V2, SIGNATURE_LEN = 6, 10, 13
 
 
-ATTITUDE_ID = 30  # MAVLINK_MSG_ID_ATTITUDE
+ATTITUDE_ID = M.MAVLINK_MSG_ID_ATTITUDE
 ATTITUDE_PAYLOAD = struct.Struct("<Iffffff")  # time_boot_ms, roll, pitch, yaw and the three rates
 
 
@@ -48,7 +48,7 @@ def attitude_fields(frame) -> tuple:
     """(time_boot_ms, roll, pitch, yaw, ...) of an ATTITUDE frame whose CRC take_frames checked:
     the payload unpacked in place, with the zeros MAVLink 2 trims off its end put back."""
     hdr = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
-    payload = bytes(frame[hdr:hdr + frame[1]])
+    payload = bytes(frame[hdr:hdr + min(frame[1], ATTITUDE_PAYLOAD.size)])
     return ATTITUDE_PAYLOAD.unpack(payload + bytes(ATTITUDE_PAYLOAD.size - len(payload)))
 
 
