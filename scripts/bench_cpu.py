@@ -23,6 +23,11 @@ accepted. "main thr" is the node's main thread alone (/proc/PID/task/PID/stat: t
 the link), "others" the rest of the process (with the camera: the pose worker, mostly), and
 "others/pose" that per accepted pose. Each command is printed before it runs.
 
+`--idle-spinners`: a busy loop at SCHED_IDLE priority on every CPU while the runs fly. It runs
+only when nothing else would, so it takes no time from the node or the simulator, but no vCPU
+halts: on a VM whose idle vCPUs lose their caches (docs/install.md, "The cold tick") it shows what
+the node costs on a machine whose idle cores keep them. A diagnostic, not a way to fly.
+
 `--tree A B`: run the code of source folders A and B (copies of the repository, e.g. before and
 after a change) alternately, each run importing clover_stsmc and sitl from its folder.
 """
@@ -147,6 +152,22 @@ def run_one(args, setup: str, pose: str, tmp: Path, k: int, tree: str | None = N
             "per_tick_ms": cpu / len(fly) * 1e3, "exit": proc.returncode}
 
 
+SPINNER = ("import os, sys\n"
+           "os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))\n"
+           "os.sched_setaffinity(0, {int(sys.argv[1])})\n"
+           "while True:\n    pass\n")
+
+
+def start_spinners() -> list:
+    """One SCHED_IDLE busy loop pinned to each CPU this process may use (see --idle-spinners)."""
+    procs = []
+    for cpu in sorted(os.sched_getaffinity(0)):
+        cmd = [sys.executable, "-c", SPINNER, str(cpu)]
+        say(cmd)
+        procs.append(subprocess.Popen(cmd))
+    return procs
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--pose", nargs="+", default=["sitl", "aruco"], choices=["sitl", "aruco"],
@@ -159,8 +180,21 @@ def main():
     ap.add_argument("--tree", nargs="+", default=[None],
                     help="source folders to run (A/B of two versions, alternated run by run); default: the "
                          "installed clover-stsmc")
+    ap.add_argument("--idle-spinners", action="store_true",
+                    help="a SCHED_IDLE busy loop on every CPU during the runs, so no vCPU halts (a diagnostic)")
     args = ap.parse_args()
     rows = []
+    spinners = start_spinners() if args.idle_spinners else []
+    try:
+        _runs(args, rows)
+    finally:
+        for p in spinners:
+            p.kill()
+            p.wait()
+    _report(rows)
+
+
+def _runs(args, rows: list):
     with tempfile.TemporaryDirectory() as d:
         for k in range(1, args.runs + 1):
             for setup in args.setup:
@@ -170,6 +204,9 @@ def main():
                         print(f"  {r['tree']} {setup} {pose} run {k}: {r['cpu_per_s']:.3f} CPU s per flight s, "
                               f"{r['rate_hz']:.1f} Hz, exit {r['exit']}", flush=True)
                         rows.append(r)
+
+
+def _report(rows: list):
     load = os.getloadavg()
     print(f"\nload average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {os.cpu_count()} CPUs")
     print(f"{'tree':<8} {'setup':<6} {'pose source':<12} {'run':>3} {'flight s':>8} {'loop rate':>9} {'CPU s/flight s':>14} "

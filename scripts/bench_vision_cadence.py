@@ -1,6 +1,7 @@
 """The estimator's CPU per frame back to back vs at the camera's cadence (docs/install.md, "CPU budget").
 
     python scripts/bench_vision_cadence.py [--frames 200] [--height-m 2.0 3.4] [--fps 40] [--blocks 4] [--full-dictionary]
+        [--idle-spinners]
 
 Renders a tracking path over the shipped `cmit` map (320x240, climbing from the first to the second
 height, as the CPU bench's helix does), then runs the same frames through one PoseEstimator
@@ -10,7 +11,8 @@ Timed in this thread's CPU seconds (time.thread_time), so a sleep costs nothing;
 what the same work costs after 20-odd ms in which other threads and processes ran on the core.
 Each block's time is also split into detection (PoseEstimator.detect) and the rest (the pose).
 The tracking detector holds the map's codes only, as in a flight (ArucoPose sets it);
---full-dictionary keeps the map's whole dictionary (as the camera page does).
+--full-dictionary keeps the map's whole dictionary (as the camera page does). --idle-spinners keeps
+every CPU busy at SCHED_IDLE priority (bench_cpu.py's diagnostic: no vCPU halts between frames).
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from clover_stsmc.vision.camera import clover_camera
 from clover_stsmc.vision.estimator import PoseEstimator
 from clover_stsmc.vision.maps import load_map, rot_zyx
 from sitl.camera import SyntheticCamera
+
+from bench_cpu import start_spinners  # noqa: E402 (scripts/ is the script's own folder on sys.path)
 
 
 def run_block(est: PoseEstimator, path, t0_s: float, period_s: float, paced: bool) -> tuple:
@@ -65,7 +69,19 @@ def main():
     ap.add_argument("--blocks", type=int, default=4, help="pairs of blocks (back to back, paced), alternated")
     ap.add_argument("--full-dictionary", action="store_true",
                     help="the tracking detector with the map's whole dictionary (the camera page's), not its codes only")
+    ap.add_argument("--idle-spinners", action="store_true",
+                    help="a SCHED_IDLE busy loop on every CPU meanwhile, so no vCPU halts (a diagnostic)")
     args = ap.parse_args()
+    spinners = start_spinners() if args.idle_spinners else []
+    try:
+        _bench(args)
+    finally:
+        for p in spinners:
+            p.kill()
+            p.wait()
+
+
+def _bench(args):
     cv2.setNumThreads(1)  # as the node's pose worker
     m = load_map("cmit")
     cam = clover_camera(320, 240)
