@@ -372,8 +372,8 @@ def tutorial_board():
 
 
 def camera_centre_map(est) -> np.ndarray:
-    rvec, tvec = est._last_cam
-    return -cv2.Rodrigues(rvec)[0].T @ tvec.reshape(3)
+    R_cm, t = est._last_cam
+    return -R_cm.T @ t
 
 
 def opencv_camera_centre(board, cam, gray) -> np.ndarray:

@@ -142,10 +142,9 @@ def test_residuals_gate_and_sigma_equal_the_numpy_ones(known_tilt):
             continue
         obj = CMIT.corners()[idx[keep]]
         img = est._undistort(corners[keep].reshape(-1, 2)).reshape(-1, 4, 2)
-        sol = est._solve_camera(obj, img, False, (0.02, -0.03))
+        sol = est._solve_camera(obj, img, None, (0.02, -0.03))
         assert sol is not None
-        rvec, tvec, known, R = sol
-        t = tvec.reshape(3)
+        R, t, known = sol
         sq, pc, per, worst, err = VK.residuals(obj, img, R, t, f)
         pc_np = obj.reshape(-1, 3) @ R.T + t
         d = (pc_np[:, :2] / pc_np[:, 2:3] - img.reshape(-1, 2)) * f
@@ -166,7 +165,7 @@ def test_residuals_gate_and_sigma_equal_the_numpy_ones(known_tilt):
             g = reach / np.maximum(cz, 0.05) + 0.02
             want = ok_z & ((off * off).sum(axis=1) <= g * g)
             assert np.array_equal(VK.track_gate(centres, img, R, t_off, reach), want)
-        R_mb, _ = est._body_from_R(R, tvec)
+        R_mb, _ = est._body_from_R(R, t)
         std = VK.position_std(pc, img, R, R_mb, est._t_body, float(f), bool(known), est.cfg.corner_noise_px,
                               est.cfg.marker_shrink_px_320 * est.cam.width / 320.0)
         want = reference_position_std(est, pc_np, img, R, err, known, R_mb)
@@ -185,3 +184,55 @@ def test_a_singular_jacobian_gives_an_infinite_sigma_as_before():
     img = np.zeros((1, 4, 2))
     std = VK.position_std(pc, img, np.eye(3), np.eye(3), np.zeros(3), 200.0, False, 0.1, 0.6)
     assert np.isinf(std).all()
+
+
+def _sq_error_np(obj, img, R, t):
+    pc = obj.reshape(-1, 3) @ R.T + t
+    return float((((pc[:, :2] / pc[:, 2:3]) - img.reshape(-1, 2)) ** 2).sum())
+
+
+def test_refine_pose_ends_where_opencvs_seeded_solvepnp_does_or_lower():
+    """The tracked frame's refinement replaced cv2.solvePnP(SOLVEPNP_ITERATIVE) from a seed: from
+    the same seeds (a frame's pose 2-3 deg and 5 cm off, 2 m/s at 40 fps), it must reach OpenCV's
+    minimum or a lower one, at the same pose, with every marker and with one alone."""
+    est = PoseEstimator(CMIT, clover_camera(320, 240))
+    K, D = np.eye(3), np.zeros(0)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for img8 in frames(10, seed=1):
+        corners, ids = est.detect(img8)
+        idx = np.array(CMIT.indices(ids.tolist()))
+        keep = idx >= 0
+        if keep.sum() < 2:
+            continue
+        full_obj = CMIT.corners()[idx[keep]]
+        full_img = est._undistort(corners[keep].reshape(-1, 2)).reshape(-1, 4, 2)
+        for obj, img in ((full_obj, full_img), (full_obj[:1].copy(), full_img[:1].copy())):
+            o, i = np.ascontiguousarray(obj.reshape(-1, 3)), np.ascontiguousarray(img.reshape(-1, 1, 2))
+            _, rv, tv = cv2.solvePnP(np.ascontiguousarray(full_obj.reshape(-1, 3)),
+                                     np.ascontiguousarray(full_img.reshape(-1, 1, 2)), K, D, flags=cv2.SOLVEPNP_SQPNP)
+            axis = rng.normal(size=3)
+            w = axis / np.linalg.norm(axis) * math.radians(rng.uniform(2.0, 3.0))
+            R0 = cv2.Rodrigues(w)[0] @ cv2.Rodrigues(rv)[0]
+            t0 = tv.reshape(3) + rng.normal(size=3) * 0.05 / math.sqrt(3)
+            ok, rv_cv, tv_cv = cv2.solvePnP(o, i, K, D, cv2.Rodrigues(R0)[0], t0.reshape(3, 1).copy(), True,
+                                            cv2.SOLVEPNP_ITERATIVE)
+            R_cv, t_cv = cv2.Rodrigues(rv_cv)[0], tv_cv.reshape(3)
+            R, t, ok = VK.refine_pose(obj, img, R0, t0, VK.REFINE_MAX_ITERATIONS, VK.REFINE_STEP, VK.REFINE_DECREASE)
+            assert ok
+            assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
+            c_ours, c_cv = _sq_error_np(obj, img, R, t), _sq_error_np(obj, img, R_cv, t_cv)
+            assert c_ours <= c_cv * (1 + 1e-9) + 1e-20, (c_ours, c_cv)
+            if len(obj) > 1:  # one square's minimum is shallow in tilt: the cost decides there
+                # OpenCV stops earlier from the farther seeds: up to 15 um off its own minimum.
+                assert np.abs(t - t_cv).max() < 1e-4 and np.abs(R - R_cv).max() < 1e-4
+            checked += 1
+    assert checked >= 12
+
+
+def test_refine_pose_refuses_a_seed_behind_the_camera():
+    obj = CMIT.corners()[:2]
+    R, t = np.eye(3), np.array([0.0, 0.0, -5.0])  # every corner behind
+    img = np.zeros((2, 4, 2))
+    _, _, ok = VK.refine_pose(obj, img, R, t, VK.REFINE_MAX_ITERATIONS, VK.REFINE_STEP, VK.REFINE_DECREASE)
+    assert not ok

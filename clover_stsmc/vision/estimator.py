@@ -248,7 +248,7 @@ class PoseEstimator:
         self._probe_detectors: dict = {}
         self.last: VisionPose | None = None
         self.detections: Detections | None = None  # the last solved frame's markers
-        self._last_cam = None  # (rvec, tvec) of the last accepted solution, the next seed
+        self._last_cam = None  # (R, t) of the last accepted camera pose (map to camera), the next seed
         self._last_vel = None  # map-frame velocity from the last accepted poses
 
     # ------------------------------------------------------------------ public
@@ -387,8 +387,7 @@ class PoseEstimator:
             # While tracking, a map marker can only be near where the last pose puts it: a copy
             # printed elsewhere (and seen alone, so the rule above cannot catch it) is not.
             reach_m = self.cfg.max_speed_mps * (t_s - self.last.t_s) + self.cfg.jump_margin_m
-            near = VK.track_gate(self._centres_m[idx[keep]], img, _rodrigues(self._last_cam[0]),
-                                 self._last_cam[1].reshape(3), reach_m)
+            near = VK.track_gate(self._centres_m[idx[keep]], img, self._last_cam[0], self._last_cam[1], reach_m)
             if not near.all():
                 self.stats.gated += int((~near).sum())
                 for k in orig[~near]:
@@ -396,7 +395,8 @@ class PoseEstimator:
                 obj, img, used_ids, orig = obj[near], img[near], used_ids[near], orig[near]
                 if not len(obj):
                     return self._reject("no_markers", "no map marker where the track expects one")
-        sol = self._solve_camera(obj, img, fresh, tilt_rad)
+        seed = self._last_cam if fresh else None
+        sol = self._solve_camera(obj, img, seed, tilt_rad)
         # The marker whose corners disagree most with the rest (a reprint in the wrong place, a
         # misdetection, a corner pulled by blur at the image's edge) goes and the rest is solved
         # again, while at least two remain: one bad marker pulls the first solution, so the
@@ -405,7 +405,7 @@ class PoseEstimator:
         f = float(self.cam.K[0, 0])
         while sol is not None:
             # (M, 4) squared errors in pixels per corner, the points in the camera, per marker
-            _, pc, per, worst, err_px = VK.residuals(obj, img, sol[3], sol[1].reshape(3), f)
+            _, pc, per, worst, err_px = VK.residuals(obj, img, sol[0], sol[1], f)
             if len(obj) <= 2:
                 break
             if per[worst] <= self.cfg.max_reprojection_px ** 2:
@@ -414,7 +414,8 @@ class PoseEstimator:
             why[orig[worst]] = f"outlier, {math.sqrt(per[worst]):.1f} px off the rest"
             obj, img, used_ids, orig = obj[keep], img[keep], used_ids[keep], orig[keep]
             self.stats.dropped_markers += 1
-            sol = self._solve_camera(obj, img, fresh, tilt_rad)
+            # Seeded from the solution the worst marker pulled: a step away, closer than the last frame's.
+            sol = self._solve_camera(obj, img, sol[:2] if seed is not None else None, tilt_rad)
         if n_seen > self.cfg.consensus_min_seen and len(obj) < self.cfg.consensus_fraction * n_seen:
             # Markers are dropped one at a time as outliers; when most of them go, the few that
             # remain are not the truth outvoting a misprint but a map that does not match the floor.
@@ -422,7 +423,7 @@ class PoseEstimator:
                                 "(mirrored, first id, spacing)", f"{len(obj)} of {n_seen} agree")
         if sol is None:
             return self._reject("rejected_reprojection", "no consistent solution")
-        rvec, tvec, known, R_cm = sol
+        R_cm, tvec, known = sol
         if not err_px <= self.cfg.max_reprojection_px:
             return self._reject("rejected_reprojection", "reprojection error above vision.max_reprojection_px",
                                 f"{err_px:.2f} px")
@@ -462,7 +463,7 @@ class PoseEstimator:
             else:
                 self._last_vel = None
         self.last = pose
-        self._last_cam = (rvec, tvec)
+        self._last_cam = (R_cm, tvec)
         self.stats.poses += 1
         return pose
 
@@ -475,45 +476,52 @@ class PoseEstimator:
         self.stats.last_reason = f"{reason} ({figures})" if figures else reason
         return None
 
-    def _solve_camera(self, obj, img, fresh: bool, tilt_rad):
+    def _solve_camera(self, obj, img, seed, tilt_rad):
+        """The camera pose (R (3, 3) map to camera, t (3,), known tilt used) for the (M, 4, 3) map
+        corners seen at the (M, 4, 2) normalized image corners, or None. `seed`: (R, t) of a pose
+        close by (the last frame's, while tracking), refined from there."""
         import cv2
 
-        o = np.ascontiguousarray(obj.reshape(-1, 3))
-        i = np.ascontiguousarray(img.reshape(-1, 1, 2))
-        K, D = _K_NORMALIZED, _NO_DISTORTION
         use_tilt = tilt_rad is not None and (
             self.cfg.known_tilt == "always"
             or (self.cfg.known_tilt == "auto" and len(obj) < self.cfg.known_tilt_below))
-        try:
-            if fresh and self._last_cam is not None:
-                rvec, tvec = (v.copy() for v in self._last_cam)
-                ok, rvec, tvec = cv2.solvePnP(o, i, K, D, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
-            elif len(obj) == 1:
-                # A single square is ambiguous in tilt: IPPE gives both solutions.
-                loc = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) * 0.5
-                n, rs, ts, errs = cv2.solvePnPGeneric(self._square_local(obj[0], loc), i, K, D,
-                                                      flags=cv2.SOLVEPNP_IPPE_SQUARE)
-                cands = [self._local_to_map(obj[0], r, t) for r, t in zip(rs, ts)]
-                if use_tilt:
-                    rvec, tvec = min(cands, key=lambda c: self._tilt_gap(c[0], tilt_rad))
+        if seed is not None:
+            # cv2.solvePnP(SOLVEPNP_ITERATIVE) from the seed, compiled: 15 us against 80 (vision/kernels.py).
+            R, t, ok = VK.refine_pose(obj, img, seed[0], seed[1], VK.REFINE_MAX_ITERATIONS, VK.REFINE_STEP,
+                                      VK.REFINE_DECREASE)
+            if not ok:
+                return None
+        else:
+            o = np.ascontiguousarray(obj.reshape(-1, 3))
+            i = np.ascontiguousarray(img.reshape(-1, 1, 2))
+            K, D = _K_NORMALIZED, _NO_DISTORTION
+            try:
+                if len(obj) == 1:
+                    # A single square is ambiguous in tilt: IPPE gives both solutions.
+                    loc = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], float) * 0.5
+                    n, rs, ts, errs = cv2.solvePnPGeneric(self._square_local(obj[0], loc), i, K, D,
+                                                          flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                    cands = [self._local_to_map(obj[0], r, t) for r, t in zip(rs, ts)]
+                    if use_tilt:
+                        R, t = min(cands, key=lambda c: self._tilt_gap(c[0], tilt_rad))
+                    else:
+                        R, t = cands[int(np.argmin(np.asarray(errs).reshape(-1)))]
                 else:
-                    rvec, tvec = cands[int(np.argmin(np.asarray(errs).reshape(-1)))]
-                ok = True
-            else:
-                ok, rvec, tvec = cv2.solvePnP(o, i, K, D, flags=cv2.SOLVEPNP_SQPNP)
-                if ok:
+                    ok, rvec, tvec = cv2.solvePnP(o, i, K, D, flags=cv2.SOLVEPNP_SQPNP)
+                    if not ok:
+                        return None
                     rvec, tvec = cv2.solvePnPRefineLM(o, i, K, D, rvec, tvec)
-        except cv2.error:
-            return None
-        if not ok or not np.isfinite(rvec).all() or not np.isfinite(tvec).all():
+                    R, t = _rodrigues(rvec), tvec.reshape(3)
+            except cv2.error:
+                return None
+        if not np.isfinite(R).all() or not np.isfinite(t).all():
             return None
         if use_tilt:
-            rvec, tvec = self._known_tilt(o, i.reshape(-1, 2), rvec, tvec, tilt_rad)
+            R, t = self._known_tilt(obj.reshape(-1, 3), img.reshape(-1, 2), R, t, tilt_rad)
         # Points behind the camera: the mirror solution.
-        R = _rodrigues(rvec)
-        if (o @ R[2] + float(tvec.flat[2])).min() <= 0:
+        if (obj.reshape(-1, 3) @ R[2] + float(t[2])).min() <= 0:
             return None
-        return rvec.reshape(3, 1), tvec.reshape(3, 1), use_tilt, R
+        return R, np.ascontiguousarray(t, dtype=np.float64), use_tilt
 
     @staticmethod
     def _square_local(corners_map, loc):
@@ -530,13 +538,7 @@ class PoseEstimator:
         centre = c.mean(axis=0)
         R_cam_marker = _rodrigues(r)
         R_cam_map = R_cam_marker @ R_map_marker.T
-        t_cam = np.asarray(t).reshape(3) - R_cam_map @ centre
-        import cv2
-
-        return cv2.Rodrigues(R_cam_map)[0], t_cam.reshape(3, 1)
-
-    def _body_from_camera(self, rvec, tvec):
-        return self._body_from_R(_rodrigues(rvec), tvec)
+        return R_cam_map, np.asarray(t).reshape(3) - R_cam_map @ centre
 
     def _body_from_R(self, R_cm, tvec):
         R_mc = R_cm.T
@@ -544,24 +546,22 @@ class PoseEstimator:
         R_mb = R_mc @ self.ext.R_body_cam.T
         return R_mb, C - R_mb @ self.ext.t_body_m
 
-    def _tilt_gap(self, rvec, tilt_rad) -> float:
-        R_mb, _ = self._body_from_camera(rvec, np.zeros(3))
+    def _tilt_gap(self, R_cm, tilt_rad) -> float:
+        R_mb, _ = self._body_from_R(R_cm, np.zeros(3))
         z_ned = (ENU_NED @ R_mb)[2]  # last row: the body axes' down components
         want = rot_ned(tilt_rad[0], tilt_rad[1], 0.0)[2]
         return float(np.linalg.norm(z_ned - want))
 
     def _camera_from_body(self, yaw: float, p_map, tilt_rad):
-        import cv2
-
         R_mb = ENU_NED @ rot_ned(tilt_rad[0], tilt_rad[1], yaw)
         R_mc = R_mb @ self.ext.R_body_cam
         C = np.asarray(p_map) + R_mb @ self.ext.t_body_m
-        R_cm = R_mc.T
-        return cv2.Rodrigues(R_cm)[0], (-R_cm @ C).reshape(3, 1)
+        R_cm = np.ascontiguousarray(R_mc.T)
+        return R_cm, -R_cm @ C
 
-    def _known_tilt(self, o, i, rvec, tvec, tilt_rad):
+    def _known_tilt(self, o, i, R_cm, t, tilt_rad):
         """Gauss-Newton over (yaw, x, y, z) with roll and pitch held at PX4's."""
-        R_mb, p = self._body_from_camera(rvec, tvec)
+        R_mb, p = self._body_from_R(R_cm, t)
         R_ned = ENU_NED @ R_mb
         x = np.array([math.atan2(R_ned[1, 0], R_ned[0, 0]), *p])
 

@@ -147,6 +147,160 @@ def track_gate(centres, img, R, t, reach_m):
     return near
 
 
+REFINE_MAX_ITERATIONS = 20  # cv2.solvePnP's SOLVEPNP_ITERATIVE count
+REFINE_STEP = 1e-9  # rad and m (normalized coordinates): a step below this is convergence
+REFINE_DECREASE = 1e-12  # relative: a cost decrease below this too
+
+
+@njit
+def _sq_error(obj, img, R, t):
+    """Sum of squared normalized reprojection errors; inf when a corner is not in front."""
+    s = 0.0
+    for a in range(obj.shape[0]):
+        for c in range(4):
+            X, Y, Z = obj[a, c, 0], obj[a, c, 1], obj[a, c, 2]
+            pz = X * R[2, 0] + Y * R[2, 1] + Z * R[2, 2] + t[2]
+            if not pz > 0.0:
+                return math.inf
+            du = (X * R[0, 0] + Y * R[0, 1] + Z * R[0, 2] + t[0]) / pz - img[a, c, 0]
+            dv = (X * R[1, 0] + Y * R[1, 1] + Z * R[1, 2] + t[1]) / pz - img[a, c, 1]
+            s += du * du + dv * dv
+    return s
+
+
+@njit
+def _rotate_left(w0, w1, w2, R):
+    """exp([w]x) @ R (Rodrigues' formula)."""
+    th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    out = np.empty((3, 3))
+    if not th > 0.0:
+        out[:] = R
+        return out
+    k0, k1, k2 = w0 / th, w1 / th, w2 / th
+    s, c = math.sin(th), math.cos(th)
+    v = 1.0 - c
+    E = np.empty((3, 3))
+    E[0, 0], E[0, 1], E[0, 2] = c + k0 * k0 * v, k0 * k1 * v - k2 * s, k0 * k2 * v + k1 * s
+    E[1, 0], E[1, 1], E[1, 2] = k1 * k0 * v + k2 * s, c + k1 * k1 * v, k1 * k2 * v - k0 * s
+    E[2, 0], E[2, 1], E[2, 2] = k2 * k0 * v - k1 * s, k2 * k1 * v + k0 * s, c + k2 * k2 * v
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = E[i, 0] * R[0, j] + E[i, 1] * R[1, j] + E[i, 2] * R[2, j]
+    return out
+
+
+@njit
+def _cholesky_solve(A, b):
+    """A x = b for a symmetric positive definite A; (x, False) when it is not."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    x = np.empty(n)
+    for i in range(n):
+        for j in range(i + 1):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                if not s > 0.0:
+                    return x, False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+    return x, True
+
+
+@njit
+def refine_pose(obj, img, R0, t0, max_iter, step_tol, decrease_tol):
+    """The camera pose (R, t) that minimizes the squared reprojection error of the (M, 4, 3) map
+    corners against the (M, 4, 2) normalized image corners, from the seed (R0, t0): what
+    cv2.solvePnP(SOLVEPNP_ITERATIVE, useExtrinsicGuess) does for a tracked frame, Levenberg-
+    Marquardt (Marquardt's diagonal scaling, lambda x0.1 on a step taken, x10 on one refused),
+    here on a left rotation increment (R <- exp([w]x) R) instead of OpenCV's Rodrigues vector.
+    Returns (R, t, ok): not ok when the seed puts a corner behind the camera or the normal
+    equations are singular. On the 199 tracked frames of the rendered helix it ends at a lower
+    cost than OpenCV's call in every one (by 1e-11 to 5e-10 relative; OpenCV stops earlier),
+    3 um and 3e-7 apart at most, in 4-5 iterations, 15 us against OpenCV's 80 (a cold core's
+    200; docs/install.md, "CPU budget")."""
+    R = R0.copy()
+    t = t0.copy()
+    cost = _sq_error(obj, img, R, t)
+    if not math.isfinite(cost):
+        return R, t, False
+    lam = 1e-6
+    JtJ = np.empty((6, 6))
+    Jtr = np.empty(6)
+    A = np.empty((6, 6))
+    g = np.empty(6)
+    tn = np.empty(3)
+    it = 0
+    while it < max_iter:
+        JtJ[:] = 0.0
+        Jtr[:] = 0.0
+        for a in range(obj.shape[0]):
+            for c in range(4):
+                X, Y, Z = obj[a, c, 0], obj[a, c, 1], obj[a, c, 2]
+                qx = X * R[0, 0] + Y * R[0, 1] + Z * R[0, 2]
+                qy = X * R[1, 0] + Y * R[1, 1] + Z * R[1, 2]
+                qz = X * R[2, 0] + Y * R[2, 1] + Z * R[2, 2]
+                iz = 1.0 / (qz + t[2])
+                u = (qx + t[0]) * iz
+                v = (qy + t[1]) * iz
+                ru = u - img[a, c, 0]
+                rv = v - img[a, c, 1]
+                # d(point)/dw = -[q]x, d(point)/dt = I; du/d(point) = iz (1, 0, -u), dv = iz (0, 1, -v)
+                ju0, ju1, ju2 = -u * iz * qy, iz * (qz + u * qx), -iz * qy
+                jv0, jv1, jv2 = -iz * (qz + v * qy), v * iz * qx, iz * qx
+                ju = (ju0, ju1, ju2, iz, 0.0, -u * iz)
+                jv = (jv0, jv1, jv2, 0.0, iz, -v * iz)
+                for i in range(6):
+                    Jtr[i] += ju[i] * ru + jv[i] * rv
+                    for j in range(i + 1):
+                        JtJ[i, j] += ju[i] * ju[j] + jv[i] * jv[j]
+        for i in range(6):
+            for j in range(i):
+                JtJ[j, i] = JtJ[i, j]
+        done = False
+        while True:
+            it += 1
+            A[:] = JtJ
+            for i in range(6):
+                A[i, i] *= 1.0 + lam
+                g[i] = -Jtr[i]
+            d, ok = _cholesky_solve(A, g)
+            if not ok:
+                return R, t, False
+            step = 0.0
+            for i in range(6):
+                step = max(step, abs(d[i]))
+            Rn = _rotate_left(d[0], d[1], d[2], R)
+            tn[0], tn[1], tn[2] = t[0] + d[3], t[1] + d[4], t[2] + d[5]
+            cn = _sq_error(obj, img, Rn, tn)
+            if cn <= cost:
+                done = step < step_tol or cost - cn <= decrease_tol * cost
+                R = Rn
+                t = tn.copy()
+                cost = cn
+                lam = max(lam * 0.1, 1e-15)
+                break
+            lam *= 10.0
+            if step < step_tol or it >= max_iter:
+                done = True
+                break
+        if done:
+            break
+    return R, t, True
+
+
 @njit
 def _inverse(M):
     """Gauss-Jordan with partial pivoting; (inverse, False) when a pivot is 0 (singular, where
@@ -318,4 +472,5 @@ def warm_up():
     R, t = np.eye(3), np.array([0.0, 0.0, 1.0])
     _, pc, _, _, _ = residuals(obj, img, R, t, 166.0)
     track_gate(obj[:, 0], img, R, t, 0.2)
+    refine_pose(obj, img, R, t, REFINE_MAX_ITERATIONS, REFINE_STEP, REFINE_DECREASE)
     position_std(pc, img, R, R, t, 166.0, False, 0.1, 0.6)
