@@ -136,3 +136,93 @@ def test_attitude_read_from_its_frame_is_the_decoded_attitude():
     finally:
         for c in links + senders:
             c.close()
+
+
+def test_setpoint_and_vision_frames_are_the_bytes_pymavlink_packs():
+    # SET_ATTITUDE_TARGET (100 a second) and VISION_POSITION_ESTIMATE are framed by the link
+    # itself (frame_v2): each must be byte for byte what pymavlink packs with the same sequence
+    # number, the sequence must move as pymavlink's does, and a signed link must still sign.
+    import socket
+
+    for key in (None, b"s" * 32):
+        rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(2.0)
+        link = Link(f"udpout:127.0.0.1:{rx.getsockname()[1]}", signing_key=key)
+        try:
+            link.target_system, link.target_component = 1, 1
+            link.px4_offset_s = 0.25
+            mav = link.conn.mav
+            got, want = [], []
+            for k in range(3):
+                seq = mav.seq
+                ref = M.MAVLink(None, srcSystem=mav.srcSystem, srcComponent=mav.srcComponent)
+                ref.seq = seq
+                q = (0.99, 0.01 * k, -0.02, 0.1)
+                link.send_attitude_target(12.345 + k, q, 0.55 - 0.01 * k)
+                link.send_vision_position(12.3 + k, (1.0, -2.0 * k, -1.5), (0.01, -0.02, 1.2), (0.01, 0.02, 0.03))
+                got += [rx.recv(512), rx.recv(512)]
+                assert mav.seq == (seq + 2) % 256
+                if key is None:
+                    want.append(M.MAVLink_set_attitude_target_message(
+                        int((12.345 + k) * 1000), 1, 1, 7, list(q), 0.0, 0.0, 0.0, 0.55 - 0.01 * k).pack(ref))
+                    ref.seq = (seq + 1) % 256
+                    cov = [0.0] * 21
+                    cov[0], cov[6], cov[11], cov[15], cov[18], cov[20] = 0.01 ** 2, 0.02 ** 2, 0.03 ** 2, 0.01, 0.01, 0.05 ** 2
+                    want.append(M.MAVLink_vision_position_estimate_message(
+                        int((12.3 + k + 0.25) * 1e6), 1.0, -2.0 * k, -1.5, 0.01, -0.02, 1.2, cov, 0).pack(ref))
+            if key is None:
+                assert got == want
+            else:  # pymavlink frames and signs them: 13 signature bytes, the signed flag
+                assert all(f[2] & M.MAVLINK_IFLAG_SIGNED and len(f) == 10 + f[1] + 2 + 13 for f in got)
+            dec = M.MAVLink(None)
+            msgs = [dec.decode(bytearray(f)) for f in got]
+            assert [m.get_type() for m in msgs] == ["SET_ATTITUDE_TARGET", "VISION_POSITION_ESTIMATE"] * 3
+            assert abs(msgs[4].thrust - 0.53) < 1e-6 and msgs[5].y == -4.0 and msgs[5].usec == 14_550_000
+        finally:
+            link.close()
+            rx.close()
+
+
+def test_local_position_read_from_its_frame_is_the_decoded_one():
+    # LOCAL_POSITION_NED (30 a second) is read from its frame once no listener wants it (a camera
+    # flight's pose source stops listening at its first pose): the same telemetry as a decode.
+    from pymavlink import mavutil
+
+    positions = [(1000, 1.5, -2.25, -1.0, 0.1, 0.0, 0.0), (1010, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # all trimmed
+                 (1020, float("nan"), 1.0, 1.0, 0.0, 0.0, 0.0), (1030, 3.0, 4.0, -0.5, 0.0, 0.0, 0.0)]
+    links, senders = [], []
+    try:
+        for everything in (False, True):
+            port = free_udp_port()
+            link = Link(f"udpin:127.0.0.1:{port}")
+            if everything:
+                link.listen(lambda msg, now: None, ("LOCAL_POSITION_NED",))
+            links.append(link)
+            senders.append(mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                                      source_component=1))
+        for link, tx in zip(links, senders):
+            tx.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY)
+            t0 = time.monotonic()
+            while link.target_system is None and time.monotonic() - t0 < 5.0:
+                link.poll(time.monotonic())
+                time.sleep(0.005)
+        other = M.MAVLink(None, srcSystem=7, srcComponent=1)
+        history = []
+        for p in positions:
+            for link, tx in zip(links, senders):
+                tx.mav.local_position_ned_send(*p)
+                tx.write(M.MAVLink_local_position_ned_message(p[0], 9.0, 9.0, 9.0, 0, 0, 0).pack(other))
+                time.sleep(0.002)
+                link.poll(time.monotonic())
+            history.append([lk.tel.local_pos_ned_m for lk in links])
+        fast, decoded_all = links
+        assert fast._fast_local and not decoded_all._fast_local
+        assert all(h[0] == h[1] for h in history), history
+        assert [h[0] for h in history] == [(1.5, -2.25, -1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (3.0, 4.0, -0.5)]
+        decoded_all.unlisten(decoded_all.listeners[0])  # and a listener that leaves gives the fast path back
+        decoded_all.poll(time.monotonic())
+        assert decoded_all._fast_local
+    finally:
+        for c in links + senders:
+            c.close()

@@ -122,3 +122,41 @@ def test_a_loop_that_stops_polling_gets_the_newest_poses_only(folder):
         src.close()
     assert len(got) == ArucoPose.QUEUE_LEN < N_FRAMES - 1
     assert got[-1].t_s == pytest.approx((N_FRAMES - 1) / FPS, abs=1e-9)
+
+
+def test_px4s_position_stands_in_until_the_first_vision_pose_then_goes_undecoded(folder):
+    # Before the camera's first pose the source listens to PX4's LOCAL_POSITION_NED (its
+    # fallback); from that pose on it never uses it again, so it stops listening and the link
+    # reads that message from its frame (Link._fast_local) instead of decoding it.
+    from pymavlink import mavutil
+
+    from clover_stsmc.node.link import Link, M
+    from sitl_helpers import free_udp_port
+
+    port = free_udp_port()
+    link = Link(f"udpin:127.0.0.1:{port}")
+    tx = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    clock = StepClock()
+    src = build_aruco_pose(VisionConfig(map="cmit", camera=str(folder), fps=FPS), link, clock, threaded=False)
+    try:
+        def pump(t_s):
+            tx.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY)
+            tx.mav.local_position_ned_send(int(t_s * 1000), 0.5, 0.5, -0.125, 0.0, 0.0, 0.0)
+            deadline = time.monotonic() + 5.0
+            while link.tel.local_pos_ned_m != (0.5, 0.5, -0.125) and time.monotonic() < deadline:
+                link.poll(time.monotonic())
+                time.sleep(0.002)
+            assert link.tel.local_pos_ned_m == (0.5, 0.5, -0.125)
+            link.tel.local_pos_ned_m = (0.0, 0.0, 0.0)
+
+        pump(0.0)
+        assert src._on_message in link.listeners and not link._fast_local
+        assert len(src._px4) >= 1  # what poll() would hand over without a camera pose
+        got = src.poll(0.0)  # the folder's first frame: on the map
+        assert got and src.vision_seen and src._on_message not in link.listeners
+        pump(0.1)
+        assert link._fast_local and not src._px4
+    finally:
+        src.close()
+        link.close()
+        tx.close()

@@ -42,14 +42,36 @@ HEADER_V1, HEADER_V2, SIGNATURE_LEN = 6, 10, 13
 
 ATTITUDE_ID = M.MAVLINK_MSG_ID_ATTITUDE
 ATTITUDE_PAYLOAD = struct.Struct("<Iffffff")  # time_boot_ms, roll, pitch, yaw and the three rates
+LOCAL_POSITION_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+LOCAL_POSITION_PAYLOAD = struct.Struct("<Iffffff")  # time_boot_ms, x, y, z, vx, vy, vz
+
+
+def payload_fields(frame, layout: struct.Struct) -> tuple:
+    """The fields of a frame whose CRC take_frames checked, by its payload's `layout`: unpacked in
+    place, with the zeros MAVLink 2 trims off its end put back."""
+    hdr = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
+    payload = bytes(frame[hdr:hdr + min(frame[1], layout.size)])
+    return layout.unpack(payload + bytes(layout.size - len(payload)))
 
 
 def attitude_fields(frame) -> tuple:
-    """(time_boot_ms, roll, pitch, yaw, ...) of an ATTITUDE frame whose CRC take_frames checked:
-    the payload unpacked in place, with the zeros MAVLink 2 trims off its end put back."""
-    hdr = HEADER_V2 if frame[0] == MAGIC_V2 else HEADER_V1
-    payload = bytes(frame[hdr:hdr + min(frame[1], ATTITUDE_PAYLOAD.size)])
-    return ATTITUDE_PAYLOAD.unpack(payload + bytes(ATTITUDE_PAYLOAD.size - len(payload)))
+    """(time_boot_ms, roll, pitch, yaw, ...) of an ATTITUDE frame."""
+    return payload_fields(frame, ATTITUDE_PAYLOAD)
+
+
+FRAME_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, length, flags, seq, system, component, id
+FRAME_CRC = struct.Struct("<H")
+
+
+def frame_v2(mav, cls, payload: bytes) -> bytes:
+    """The unsigned MAVLink 2 frame of a message of class `cls` whose wire-order fields are packed
+    in `payload` (cls.unpacker), with `mav`'s sequence number and ids: what pymavlink's pack
+    writes (trailing zero bytes trimmed, one kept), without building its message object, header
+    object and CRC object (~50 us a message on a cold core, 100 a second; docs/install.md)."""
+    p = payload.rstrip(b"\0") or payload[:1]
+    body = FRAME_HEADER_V2.pack(MAGIC_V2, len(p), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                                cls.id & 0xFFFF, cls.id >> 16) + p
+    return body + FRAME_CRC.pack(_mcrf4xx(bytes((cls.crc_extra,)), _mcrf4xx(body[1:], 0xFFFF)))
 
 
 def msg_ids(names) -> frozenset:
@@ -202,6 +224,7 @@ class Link:
         self._wanted: frozenset | None = None  # ids decoded; None: every message
         self._wanted_for = None  # the listeners _wanted was worked out for
         self._fast_attitude = False  # ATTITUDE read from its frame (see poll); set with _wanted
+        self._fast_local = False  # LOCAL_POSITION_NED too
         self._signed = signing_key is not None
         self._rx = bytearray()  # received bytes not yet framed (a serial or TCP read ends anywhere)
         self.skipped = 0  # frames dropped undecoded: nobody reads them
@@ -225,7 +248,7 @@ class Link:
         wanted = self._wanted_ids()
         # ATTITUDE, 100 a second, is read straight from its frame when no listener wants it: its
         # decode into a pymavlink message cost ~90 us a message here (docs/install.md, "CPU budget").
-        fast_attitude = self._fast_attitude
+        fast_attitude, fast_local = self._fast_attitude, self._fast_local
         mav = self.conn.mav
         for _ in range(2000):  # reads: a datagram each on UDP, what is waiting on serial and TCP
             try:
@@ -243,6 +266,11 @@ class Link:
                         self.tel.rx_t = now
                         t_ms, roll, pitch, yaw = attitude_fields(frame)[:4]
                         self._on_attitude(t_ms, roll, pitch, yaw, now)
+                    continue
+                if fast_local and msg_id == LOCAL_POSITION_ID:  # 30 a second, likewise
+                    if sysid == self.target_system:
+                        self.tel.rx_t = now
+                        self._on_local_position(*payload_fields(frame, LOCAL_POSITION_PAYLOAD)[1:4])
                     continue
                 if wanted is not None and msg_id not in wanted:
                     # Still proof the autopilot is there (its CRC held; unsigned links only).
@@ -264,6 +292,12 @@ class Link:
         self._listener_wants[listener] = msg_ids(wants)
         self.listeners.append(listener)
 
+    def unlisten(self, listener):
+        """Stop handing `listener` messages (on the thread that polls)."""
+        if listener in self.listeners:
+            self.listeners.remove(listener)
+        self._listener_wants.pop(listener, None)
+
     def _wanted_ids(self) -> frozenset | None:
         if self._wanted_for != self.listeners:
             self._wanted_for = list(self.listeners)
@@ -271,6 +305,7 @@ class Link:
             self._wanted = None if self._signed or any(w is None for w in wants) else \
                 msg_ids(HANDLED).union(*wants)
             self._fast_attitude = self._wanted is not None and not any(ATTITUDE_ID in w for w in wants)
+            self._fast_local = self._wanted is not None and not any(LOCAL_POSITION_ID in w for w in wants)
         return self._wanted
 
     def _handle(self, msg, now: float):
@@ -311,9 +346,7 @@ class Link:
         if kind == "ATTITUDE":
             self._on_attitude(msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw, now)
         elif kind == "LOCAL_POSITION_NED":
-            vals = (msg.x, msg.y, msg.z)
-            if all(math.isfinite(v) for v in vals):
-                self.tel.local_pos_ned_m = vals
+            self._on_local_position(msg.x, msg.y, msg.z)
         elif kind == "ATTITUDE_TARGET":
             self.tel.setpoint_echo = (now, tuple(msg.q), msg.thrust)
         elif kind == "EXTENDED_SYS_STATE":
@@ -335,6 +368,10 @@ class Link:
             if pc is not None and msg.result != M.MAV_RESULT_IN_PROGRESS:
                 pc.result = msg.result
                 self.done[msg.command] = self.pending.pop(msg.command)
+
+    def _on_local_position(self, x: float, y: float, z: float):
+        if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+            self.tel.local_pos_ned_m = (x, y, z)
 
     def _on_attitude(self, time_boot_ms: int, roll: float, pitch: float, yaw: float, now: float):
         if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
@@ -410,9 +447,28 @@ class Link:
         """Attitude + normalized thrust, body rates ignored (type_mask 7, as MAVSDK sends)."""
         if self.target_system is None:
             return
-        self.conn.mav.set_attitude_target_send(int(now * 1000) & 0xFFFFFFFF, self.target_system,
-                                               self.target_component, 7, [float(x) for x in q], 0.0, 0.0, 0.0,
-                                               float(thrust))
+        t_ms = int(now * 1000) & 0xFFFFFFFF
+        q0, q1, q2, q3 = (float(x) for x in q)
+        cls = M.MAVLink_set_attitude_target_message
+        self._send(cls, lambda: cls.unpacker.pack(t_ms, q0, q1, q2, q3, 0.0, 0.0, 0.0, float(thrust),
+                                                  self.target_system, self.target_component, 7),
+                   lambda: cls(t_ms, self.target_system, self.target_component, 7, [q0, q1, q2, q3], 0.0, 0.0,
+                               0.0, float(thrust)))
+
+    def _send(self, cls, payload, message):
+        """Send the message whose wire-order payload `payload()` packs (frame_v2), or pymavlink's
+        `message()` where the frame is not the plain unsigned MAVLink 2 one: a signed link, a
+        MAVLink 1 dialect, a send callback, no fastcrc."""
+        mav = self.conn.mav
+        if mav.signing.sign_outgoing or _mcrf4xx is None or mav.send_callback is not None or \
+                M.WIRE_PROTOCOL_VERSION != "2.0":
+            mav.send(message())
+            return
+        buf = frame_v2(mav, cls, payload())
+        mav.file.write(buf)
+        mav.seq = (mav.seq + 1) % 256  # pymavlink's own bookkeeping of a send (MAVLink.send)
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
 
     def tilt_at(self, t_s: float, max_gap_s: float = 0.1):
         """(roll, pitch) from PX4's ATTITUDE nearest t_s, or None when there is none that close."""
@@ -439,8 +495,10 @@ class Link:
             cov[0], cov[6], cov[11] = (float(v) ** 2 for v in pos_std_m)  # upper triangle: xx, yy, zz
             cov[15] = cov[18] = 0.01
             cov[20] = yaw_std_rad ** 2
-        self.conn.mav.vision_position_estimate_send(usec, *[float(v) for v in pos_ned_m],
-                                                    *[float(v) for v in rpy_rad], cov, 0)
+        xyz = [float(v) for v in pos_ned_m]
+        rpy = [float(v) for v in rpy_rad]
+        cls = M.MAVLink_vision_position_estimate_message
+        self._send(cls, lambda: cls.unpacker.pack(usec, *xyz, *rpy, *cov, 0), lambda: cls(usec, *xyz, *rpy, cov, 0))
 
     def heartbeat_age(self, now: float) -> float:
         return now - self.tel.heartbeat_t

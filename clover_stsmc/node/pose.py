@@ -258,6 +258,8 @@ class ArucoPose:
         if vision:
             if not self.vision_seen:
                 self._px4 = []
+                if self.link is not None:  # the fallback is over: LOCAL_POSITION_NED needs no decode
+                    self.link.unlisten(self._on_message)
             self.vision_seen = True
             return vision
         return [] if self.vision_seen else self._fallback(now)
