@@ -90,34 +90,41 @@ def test_unread_telemetry_is_dropped_undecoded_and_still_keeps_the_link_alive():
             link.close()
 
 
+def fast_and_decoding_links(decode_all) -> tuple[list, list]:
+    """Two links, each with a PX4 stand-in sending to it (system 1) and heard: the first with no
+    listener (the node's fast paths), the second with `decode_all(link)` applied."""
+    from pymavlink import mavutil
+
+    links, senders = [], []
+    for everything in (False, True):
+        port = free_udp_port()
+        link = Link(f"udpin:127.0.0.1:{port}")
+        if everything:
+            decode_all(link)
+        links.append(link)
+        senders.append(mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1))
+    for link, tx in zip(links, senders):
+        tx.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY)
+        t0 = time.monotonic()
+        while link.target_system is None and time.monotonic() - t0 < 5.0:
+            link.poll(time.monotonic())
+            time.sleep(0.005)
+        assert link.target_system == 1
+    return links, senders
+
+
 def test_attitude_read_from_its_frame_is_the_decoded_attitude():
     # ATTITUDE (100 a second) skips pymavlink's decode when no listener wants it: fed the same
     # frames, that link must hold what a link decoding everything holds: a payload MAVLink 2 cut
     # short (zero rates), a duplicate stamp, one from the past, a NaN, another system's.
-    from pymavlink import mavutil
-
     attitudes = [(1000, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03), (1010, 0.11, -0.21, 0.31, 0.0, 0.0, 0.0),
                  (1010, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0), (1005, 0.6, 0.6, 0.6, 0.0, 0.0, 0.0),
                  (1020, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0), (1030, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
                  (1040, -0.12, 0.22, -3.1, 0.0, 0.0, 1.5)]
-    links, senders = [], []
+    # selfcheck's kind of listener: every message decoded
+    links, senders = fast_and_decoding_links(lambda link: link.listeners.append(lambda msg, now: None))
     try:
-        for everything in (False, True):
-            port = free_udp_port()
-            link = Link(f"udpin:127.0.0.1:{port}")
-            if everything:
-                link.listeners.append(lambda msg, now: None)  # selfcheck's kind: every message decoded
-            links.append(link)
-            senders.append(mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
-                                                      source_component=1))
         stranger = [M.MAVLink(None, srcSystem=7, srcComponent=1) for _ in links]
-        for k, (link, tx) in enumerate(zip(links, senders)):
-            tx.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY)
-            t0 = time.monotonic()
-            while link.target_system is None and time.monotonic() - t0 < 5.0:
-                link.poll(time.monotonic())
-                time.sleep(0.005)
-            assert link.target_system == 1
         history = []
         for a in attitudes:
             for link, tx, other in zip(links, senders, stranger):
@@ -187,26 +194,10 @@ def test_setpoint_and_vision_frames_are_the_bytes_pymavlink_packs():
 def test_local_position_read_from_its_frame_is_the_decoded_one():
     # LOCAL_POSITION_NED (30 a second) is read from its frame once no listener wants it (a camera
     # flight's pose source stops listening at its first pose): the same telemetry as a decode.
-    from pymavlink import mavutil
-
     positions = [(1000, 1.5, -2.25, -1.0, 0.1, 0.0, 0.0), (1010, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),  # all trimmed
                  (1020, float("nan"), 1.0, 1.0, 0.0, 0.0, 0.0), (1030, 3.0, 4.0, -0.5, 0.0, 0.0, 0.0)]
-    links, senders = [], []
+    links, senders = fast_and_decoding_links(lambda link: link.listen(lambda msg, now: None, ("LOCAL_POSITION_NED",)))
     try:
-        for everything in (False, True):
-            port = free_udp_port()
-            link = Link(f"udpin:127.0.0.1:{port}")
-            if everything:
-                link.listen(lambda msg, now: None, ("LOCAL_POSITION_NED",))
-            links.append(link)
-            senders.append(mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
-                                                      source_component=1))
-        for link, tx in zip(links, senders):
-            tx.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY)
-            t0 = time.monotonic()
-            while link.target_system is None and time.monotonic() - t0 < 5.0:
-                link.poll(time.monotonic())
-                time.sleep(0.005)
         other = M.MAVLink(None, srcSystem=7, srcComponent=1)
         history = []
         for p in positions:

@@ -127,6 +127,17 @@ def frames(n=12, seed=0):
                                    rng.uniform(-0.15, 0.15)))
 
 
+def seen_markers(est, n=12, seed=0):
+    """(map corners (M, 4, 3), normalized image corners (M, 4, 2)) of each rendered frame that
+    shows two map markers or more."""
+    for img8 in frames(n, seed):
+        corners, ids = est.detect(img8)
+        idx = np.array(CMIT.indices(ids.tolist()))
+        keep = idx >= 0
+        if keep.sum() >= 2:
+            yield CMIT.corners()[idx[keep]], est._undistort(corners[keep].reshape(-1, 2)).reshape(-1, 4, 2)
+
+
 @pytest.mark.parametrize("known_tilt", ["never", "always"])
 def test_residuals_gate_and_sigma_equal_the_numpy_ones(known_tilt):
     from clover_stsmc.vision.estimator import EstimatorConfig
@@ -134,14 +145,7 @@ def test_residuals_gate_and_sigma_equal_the_numpy_ones(known_tilt):
     est = PoseEstimator(CMIT, clover_camera(320, 240), cfg=EstimatorConfig(known_tilt=known_tilt))
     f = est.cam.K[0, 0]
     checked = 0
-    for img8 in frames():
-        corners, ids = est.detect(img8)
-        idx = np.array(CMIT.indices(ids.tolist()))
-        keep = idx >= 0
-        if keep.sum() < 2:
-            continue
-        obj = CMIT.corners()[idx[keep]]
-        img = est._undistort(corners[keep].reshape(-1, 2)).reshape(-1, 4, 2)
+    for obj, img in seen_markers(est):
         sol = est._solve_camera(obj, img, None, (0.02, -0.03))
         assert sol is not None
         R, t, known = sol
@@ -155,7 +159,7 @@ def test_residuals_gate_and_sigma_equal_the_numpy_ones(known_tilt):
         assert np.allclose(per, sq_np.mean(axis=1), rtol=1e-9, atol=1e-18)
         assert math.isclose(err, math.sqrt(sq_np.sum() / sq_np.size), rel_tol=1e-9)
         # The tracking gate: a camera pose a little off, a reach that takes some markers and not others.
-        centres = CMIT.corners()[idx[keep]].mean(axis=1)
+        centres = obj.mean(axis=1)
         t_off = t + np.array([0.05, -0.03, 0.02])
         for reach in (0.0, 0.05, 0.3):
             c = centres @ R.T + t_off
@@ -199,14 +203,7 @@ def test_refine_pose_ends_where_opencvs_seeded_solvepnp_does_or_lower():
     K, D = np.eye(3), np.zeros(0)
     rng = np.random.default_rng(3)
     checked = 0
-    for img8 in frames(10, seed=1):
-        corners, ids = est.detect(img8)
-        idx = np.array(CMIT.indices(ids.tolist()))
-        keep = idx >= 0
-        if keep.sum() < 2:
-            continue
-        full_obj = CMIT.corners()[idx[keep]]
-        full_img = est._undistort(corners[keep].reshape(-1, 2)).reshape(-1, 4, 2)
+    for full_obj, full_img in seen_markers(est, 10, seed=1):
         for obj, img in ((full_obj, full_img), (full_obj[:1].copy(), full_img[:1].copy())):
             o, i = np.ascontiguousarray(obj.reshape(-1, 3)), np.ascontiguousarray(img.reshape(-1, 1, 2))
             _, rv, tv = cv2.solvePnP(np.ascontiguousarray(full_obj.reshape(-1, 3)),
