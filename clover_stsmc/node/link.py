@@ -450,13 +450,13 @@ class Link:
         t_ms = int(now * 1000) & 0xFFFFFFFF
         q0, q1, q2, q3 = (float(x) for x in q)
         cls = M.MAVLink_set_attitude_target_message
-        self._send(cls, lambda: cls.unpacker.pack(t_ms, q0, q1, q2, q3, 0.0, 0.0, 0.0, float(thrust),
-                                                  self.target_system, self.target_component, 7),
+        self._send(cls, cls.unpacker.pack(t_ms, q0, q1, q2, q3, 0.0, 0.0, 0.0, float(thrust), self.target_system,
+                                          self.target_component, 7),
                    lambda: cls(t_ms, self.target_system, self.target_component, 7, [q0, q1, q2, q3], 0.0, 0.0,
                                0.0, float(thrust)))
 
-    def _send(self, cls, payload, message):
-        """Send the message whose wire-order payload `payload()` packs (frame_v2), or pymavlink's
+    def _send(self, cls, payload: bytes, message):
+        """Send the message whose wire-order fields `payload` packs (frame_v2), or pymavlink's
         `message()` where the frame is not the plain unsigned MAVLink 2 one: a signed link, a
         MAVLink 1 dialect, a send callback, no fastcrc."""
         mav = self.conn.mav
@@ -464,7 +464,7 @@ class Link:
                 M.WIRE_PROTOCOL_VERSION != "2.0":
             mav.send(message())
             return
-        buf = frame_v2(mav, cls, payload())
+        buf = frame_v2(mav, cls, payload)
         mav.file.write(buf)
         mav.seq = (mav.seq + 1) % 256  # pymavlink's own bookkeeping of a send (MAVLink.send)
         mav.total_packets_sent += 1
@@ -498,7 +498,7 @@ class Link:
         xyz = [float(v) for v in pos_ned_m]
         rpy = [float(v) for v in rpy_rad]
         cls = M.MAVLink_vision_position_estimate_message
-        self._send(cls, lambda: cls.unpacker.pack(usec, *xyz, *rpy, *cov, 0), lambda: cls(usec, *xyz, *rpy, cov, 0))
+        self._send(cls, cls.unpacker.pack(usec, *xyz, *rpy, *cov, 0), lambda: cls(usec, *xyz, *rpy, cov, 0))
 
     def heartbeat_age(self, now: float) -> float:
         return now - self.tel.heartbeat_t

@@ -190,36 +190,6 @@ def _rotate_left(w0, w1, w2, R):
 
 
 @njit
-def _cholesky_solve(A, b):
-    """A x = b for a symmetric positive definite A; (x, False) when it is not."""
-    n = A.shape[0]
-    L = np.zeros((n, n))
-    x = np.empty(n)
-    for i in range(n):
-        for j in range(i + 1):
-            s = A[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if not s > 0.0:
-                    return x, False
-                L[i, i] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * x[k]
-        x[i] = s / L[i, i]
-    for i in range(n - 1, -1, -1):
-        s = x[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
-    return x, True
-
-
-@njit
 def refine_pose(obj, img, R0, t0, max_iter, step_tol, decrease_tol):
     """The camera pose (R, t) that minimizes the squared reprojection error of the (M, 4, 3) map
     corners against the (M, 4, 2) normalized image corners, from the seed (R0, t0): what
@@ -241,6 +211,7 @@ def refine_pose(obj, img, R0, t0, max_iter, step_tol, decrease_tol):
     Jtr = np.empty(6)
     A = np.empty((6, 6))
     g = np.empty(6)
+    d = np.empty(6)
     tn = np.empty(3)
     it = 0
     while it < max_iter:
@@ -276,9 +247,12 @@ def refine_pose(obj, img, R0, t0, max_iter, step_tol, decrease_tol):
             for i in range(6):
                 A[i, i] *= 1.0 + lam
                 g[i] = -Jtr[i]
-            d, ok = _cholesky_solve(A, g)
+            Ai, ok = _inverse(A)
             if not ok:
                 return R, t, False
+            for i in range(6):
+                d[i] = Ai[i, 0] * g[0] + Ai[i, 1] * g[1] + Ai[i, 2] * g[2] + Ai[i, 3] * g[3] + Ai[i, 4] * g[4] \
+                    + Ai[i, 5] * g[5]
             step = 0.0
             for i in range(6):
                 step = max(step, abs(d[i]))
