@@ -95,18 +95,27 @@ class Snapshot:
 
 
 # ---------------------------------------------------------------------------------------- rules
+# SENS_BOARD_ROT -> (roll, pitch, yaw) in degrees: PX4's rot_lookup (src/lib/conversion/rotation.h,
+# v1.15), row for row; tests/data/px4_rotation_h.txt is the copy the test reads it against.
 BOARD_ROTATIONS = {
-    0: "none", 1: "yaw 45°", 2: "yaw 90°", 3: "yaw 135°", 4: "yaw 180°", 5: "yaw 225°", 6: "yaw 270°",
-    7: "yaw 315°", 8: "roll 180°", 9: "roll 180°, yaw 45°", 10: "roll 180°, yaw 90°", 11: "roll 180°, yaw 135°",
-    12: "pitch 180°", 13: "roll 180°, yaw 225°", 14: "roll 180°, yaw 270°", 15: "roll 180°, yaw 315°",
-    16: "roll 90°", 17: "roll 90°, yaw 45°", 18: "roll 90°, yaw 90°", 19: "roll 90°, yaw 135°", 20: "roll 270°",
-    21: "roll 270°, yaw 45°", 22: "roll 270°, yaw 90°", 23: "roll 270°, yaw 135°", 24: "pitch 90°",
-    25: "pitch 270°", 26: "pitch 180°, yaw 90°", 27: "pitch 180°, yaw 270°", 28: "roll 90°, pitch 90°",
-    29: "roll 180°, pitch 90°", 30: "roll 270°, pitch 90°", 31: "roll 90°, pitch 180°",
-    32: "roll 270°, pitch 180°", 33: "roll 90°, pitch 270°", 34: "roll 90°, pitch 180°, yaw 90°",
-    35: "roll 90°, yaw 270°", 36: "roll 90°, pitch 68°, yaw 293°", 37: "pitch 315°",
-    38: "roll 90°, pitch 315°",
+    0: (0, 0, 0), 1: (0, 0, 45), 2: (0, 0, 90), 3: (0, 0, 135), 4: (0, 0, 180), 5: (0, 0, 225), 6: (0, 0, 270),
+    7: (0, 0, 315), 8: (180, 0, 0), 9: (180, 0, 45), 10: (180, 0, 90), 11: (180, 0, 135), 12: (0, 180, 0),
+    13: (180, 0, 225), 14: (180, 0, 270), 15: (180, 0, 315), 16: (90, 0, 0), 17: (90, 0, 45), 18: (90, 0, 90),
+    19: (90, 0, 135), 20: (270, 0, 0), 21: (270, 0, 45), 22: (270, 0, 90), 23: (270, 0, 135), 24: (0, 90, 0),
+    25: (0, 270, 0), 26: (0, 180, 90), 27: (0, 180, 270), 28: (90, 90, 0), 29: (180, 90, 0), 30: (270, 90, 0),
+    31: (90, 180, 0), 32: (270, 180, 0), 33: (90, 270, 0), 34: (180, 270, 0), 35: (270, 270, 0),
+    36: (90, 180, 90), 37: (90, 0, 270), 38: (90, 68, 293), 39: (0, 315, 0), 40: (90, 315, 0),
+    41: (270, 0, 180), 42: (270, 0, 270), 43: (0, 90, 180), 44: (0, 9, 180), 45: (0, 45, 0),
+    46: (270, 0, 225), 47: (270, 0, 315),
 }
+
+
+def board_rotation_text(rot: int) -> str:
+    """'roll 180°, pitch 270°' for SENS_BOARD_ROT 34; 'none' for 0."""
+    parts = [f"{axis} {deg}°" for axis, deg in zip(("roll", "pitch", "yaw"), BOARD_ROTATIONS[rot]) if deg]
+    return ", ".join(parts) or "none"
+
+
 # PX4 >= 1.14: COM_OBL_RC_ACT is the one offboard-loss action.
 OBL_RC_ACT = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "Land", 5: "Hold", 6: "Terminate",
               7: "Disarm"}
@@ -200,14 +209,14 @@ def check_board_rotation(s: Snapshot) -> list[Check]:
     if s.attitude_rad is not None and s.landed_state in (0, 1) and not s.armed:
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(s.attitude_rad[0]) * math.cos(s.attitude_rad[1])))))
         if tilt > UPSIDE_DOWN_TILT_DEG:
-            return [Check("SENS_BOARD_ROT", FAIL, f"{rot} ({BOARD_ROTATIONS[rot]}) but PX4 reads the standing "
+            return [Check("SENS_BOARD_ROT", FAIL, f"{rot} ({board_rotation_text(rot)}) but PX4 reads the standing "
                           f"vehicle tilted {tilt:.0f}°", "set SENS_BOARD_ROT to the board's real mounting, then "
                           "calibrate the level horizon")]
         if tilt > MAX_LEVEL_TILT_DEG:
             out.append(Check("level", WARN, f"PX4 reads the standing vehicle tilted {tilt:.1f}°",
                              "stand it on level ground, or redo the level-horizon calibration in QGroundControl"))
     if rot != 0:
-        out.insert(0, Check("SENS_BOARD_ROT", WARN, f"{rot} ({BOARD_ROTATIONS[rot]})",
+        out.insert(0, Check("SENS_BOARD_ROT", WARN, f"{rot} ({board_rotation_text(rot)})",
                             "right only if the board is mounted so; the Clover 4.2 mounts it arrow forward: "
                             "SENS_BOARD_ROT 0"))
     else:

@@ -4,12 +4,14 @@ the simulated PX4 over real UDP, well set and with one parameter set wrong at a 
 import contextlib
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -124,6 +126,48 @@ def test_older_px4_offboard_loss_action():
     assert named(sc.run_checks(good(params={**params, "COM_OBL_ACT": 3})), "COM_OBL_ACT").level == FAIL
     none = named(sc.run_checks(good(params=params)), "COM_OBL_RC_ACT")
     assert none.level == WARN and "not reported" in none.detail
+
+
+PX4_ROTATION_H = Path(__file__).parent / "data" / "px4_rotation_h.txt"
+
+
+def px4_rotations() -> dict:
+    """SENS_BOARD_ROT value -> (enum name, (roll, pitch, yaw) degrees), from the copy of PX4's
+    rotation.h: the enum gives each value its name, rot_lookup its angles in the enum's order."""
+    text = PX4_ROTATION_H.read_text()
+    enum = text[text.index("enum Rotation {"):text.index("};")]
+    names = {int(v): n for n, v in re.findall(r"(ROTATION_\w+)\s*=\s*(\d+)", enum)}
+    table = text[text.index("rot_lookup[] = {"):]
+    rows = [tuple(int(v) for v in row) for row in re.findall(r"\{\s*(\d+),\s*(\d+),\s*(\d+)\s*\}", table)]
+    assert sorted(names) == list(range(len(rows))), "the enum and rot_lookup differ in length"
+    return {k: (names[k], rows[k]) for k in names}
+
+
+def angles_in(text: str) -> tuple:
+    """'roll 180°, pitch 270°' -> (180, 270, 0); 'none' -> (0, 0, 0)."""
+    found = dict(re.findall(r"(roll|pitch|yaw) (\d+)°", text))
+    return tuple(int(found.get(axis, 0)) for axis in ("roll", "pitch", "yaw"))
+
+
+def test_the_copy_of_px4s_rotation_table_agrees_with_its_own_names():
+    rows = px4_rotations()
+    assert len(rows) == 48  # PX4 v1.15: ROTATION_NONE .. ROTATION_ROLL_270_YAW_315
+    for k, (name, rpy) in rows.items():
+        said = dict(re.findall(r"(ROLL|PITCH|YAW)_(\d+)", name))
+        assert tuple(int(said.get(a, 0)) for a in ("ROLL", "PITCH", "YAW")) == rpy, (k, name, rpy)
+
+
+def test_every_board_rotation_is_px4s_row_by_row():
+    rows = px4_rotations()
+    assert sorted(sc.BOARD_ROTATIONS) == sorted(rows)
+    for k, (name, rpy) in rows.items():
+        assert sc.BOARD_ROTATIONS[k] == rpy, (k, name)
+        c = named(sc.run_checks(with_param(SENS_BOARD_ROT=k)), "SENS_BOARD_ROT")
+        assert c.level == (OK if k == 0 else WARN), (k, name, c)
+        assert c.detail.startswith(f"{k} "), c
+        assert angles_in(c.detail) == rpy, (k, name, c.detail)
+    c = named(sc.run_checks(with_param(SENS_BOARD_ROT=len(rows))), "SENS_BOARD_ROT")  # ROTATION_MAX
+    assert c.level == FAIL and "no such board rotation" in c.detail
 
 
 def test_no_rc_seen_warns_and_an_upside_down_board_fails():
