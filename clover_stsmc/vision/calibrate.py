@@ -200,9 +200,7 @@ def _uninvertible_at_corners(cam: CameraInfo) -> list[str]:
 
 def load_folder(folder: str | Path) -> tuple[list[str], list]:
     """(file names, grey images) of a folder, in name order."""
-    import cv2
-
-    from .capture import IMAGE_EXTS
+    from .capture import IMAGE_EXTS, read_image
 
     p = Path(folder)
     if not p.is_dir():
@@ -210,13 +208,8 @@ def load_folder(folder: str | Path) -> tuple[list[str], list]:
     files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_EXTS)
     if not files:
         raise UserError(f"calibrate: no images ({', '.join(IMAGE_EXTS)}) in {folder}")
-    out = []
-    for f in files:
-        im = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
-        if im is None:
-            raise UserError(f"calibrate: {f} cannot be read as an image")
-        out.append(im)
-    return [f.name for f in files], out
+    fix = "remove it from the folder or replace it"
+    return [f.name for f in files], [read_image(f, who="calibrate: ", fix=fix) for f in files]
 
 
 def load_images(folder: str | Path) -> list:

@@ -13,6 +13,7 @@ keep up.
 
 from __future__ import annotations
 
+import os
 import select
 import socket
 import struct
@@ -28,6 +29,135 @@ from ..errors import UserError
 FRAME_MAGIC = b"CLVF"
 FRAME_HEADER = "!4sIHHdd"
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".tif", ".tiff")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# Deflate cannot shrink data more than about 1032:1, so a PNG smaller than its pixels / this is
+# missing most of them, whatever its header says.
+DEFLATE_MAX_RATIO = 1100
+
+
+def max_image_pixels() -> int:
+    """What OpenCV's decoders accept (CV_IO_MAX_IMAGE_PIXELS, 2^30 unless the environment says)."""
+    try:
+        return int(os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", 1 << 30))
+    except ValueError:
+        return 1 << 30
+
+
+def _png_problem(data: bytes) -> str:
+    """What is wrong with a PNG's structure ("" if nothing): read from its chunks, before decoding."""
+    if len(data) < 33 or data[12:16] != b"IHDR":
+        return "truncated PNG (no complete IHDR header)"
+    w, h = struct.unpack(">II", data[16:24])
+    problem = _size_problem(w, h)
+    if problem:
+        return problem
+    if w * h > DEFLATE_MAX_RATIO * len(data):
+        return (f"its header claims {w}x{h} px but {len(data)} bytes cannot hold that many: the file is truncated "
+                f"or corrupt")
+    pos = 8
+    while pos + 8 <= len(data):
+        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        pos += 12 + length
+        if kind == b"IEND":
+            return "" if pos <= len(data) else "truncated PNG (its IEND chunk is cut)"
+    return f"truncated PNG (no IEND chunk: the file ends after {len(data)} bytes)"
+
+
+def _jpeg_problem(data: bytes) -> str:
+    """What is wrong with a JPEG's structure ("" if nothing), walking its markers to EOI before
+    libjpeg sees it: a cut file decodes to a grey-padded frame with a "Premature end of JPEG file"
+    on stderr, and the estimator would then call it a frame without markers."""
+    pos, n, size = 2, len(data), None
+    while True:
+        if pos + 2 > n:
+            return f"truncated JPEG (no end-of-image marker FFD9: the file ends after {n} bytes)"
+        if data[pos] != 0xFF:
+            return f"corrupt JPEG (no marker at byte {pos})"
+        kind = data[pos + 1]
+        if kind == 0xFF:  # fill bytes before a marker
+            pos += 1
+            continue
+        if kind == 0xD9:
+            return "" if size is not None else "corrupt JPEG (no frame header)"
+        if kind == 0x01 or 0xD0 <= kind <= 0xD7:  # markers without a length
+            pos += 2
+            continue
+        if pos + 4 > n:
+            return f"truncated JPEG (no end-of-image marker FFD9: the file ends after {n} bytes)"
+        length = (data[pos + 2] << 8) | data[pos + 3]
+        if 0xC0 <= kind <= 0xCF and kind not in (0xC4, 0xC8, 0xCC) and pos + 9 <= n:
+            h, w = struct.unpack(">HH", data[pos + 5:pos + 9])
+            problem = _size_problem(w, h)
+            if problem:
+                return problem
+            size = (w, h)
+        pos += 2 + length
+        if kind == 0xDA:  # entropy-coded data up to the next marker that is not a stuffed FF or a restart
+            while True:
+                pos = data.find(b"\xff", pos)
+                if pos < 0 or pos + 1 >= n:
+                    return f"truncated JPEG (no end-of-image marker FFD9: the file ends after {n} bytes)"
+                nxt = data[pos + 1]
+                if nxt == 0 or 0xD0 <= nxt <= 0xD7 or nxt == 0xFF:
+                    pos += 1 if nxt == 0xFF else 2
+                    continue
+                break
+
+
+def _size_problem(w: int, h: int) -> str:
+    if w == 0 or h == 0:
+        return f"its header claims {w}x{h} px: no pixels"
+    if w * h > max_image_pixels():
+        return (f"its header claims {w}x{h} px ({w * h / 1e6:,.0f} Mpx), too large: OpenCV decodes at most "
+                f"{max_image_pixels() / 1e6:,.0f} Mpx")
+    return ""
+
+
+def image_problem(data: bytes) -> str:
+    """What is wrong with an image file's bytes ("" where nothing is seen), checked from its
+    structure before any decoder runs: the size its header claims, and truncation (a JPEG without
+    its end-of-image marker FFD9, a PNG without its IEND chunk). Formats other than PNG and JPEG
+    are left to the decoder."""
+    if not data:
+        return "the file is empty"
+    if data.startswith(PNG_SIGNATURE):
+        return _png_problem(data)
+    if data.startswith(b"\xff\xd8"):
+        return _jpeg_problem(data)
+    return ""
+
+
+def read_image(path, flags: int | None = None, who: str = "", fix: str = "") -> np.ndarray:
+    """An image file decoded by OpenCV (grey unless `flags` say otherwise), or a one-line UserError
+    "<who><path>: <what is wrong>[; <fix>]". The one reader of `vision --once`, `calibrate` and
+    `--camera FOLDER`: OpenCV raises (a header claiming more pixels than it decodes) or returns a
+    padded frame (a cut JPEG) where the user needs to hear which file is bad and why."""
+    import cv2
+
+    p = Path(path)
+
+    def refuse(problem):
+        return UserError(f"{who}{path}: {problem}" + (f"; {fix}" if fix else ""))
+
+    if p.is_dir():
+        raise refuse("is a directory, not an image")
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise refuse("no such file")
+    except OSError as exc:
+        raise refuse(f"cannot be read ({exc.strerror or exc})")
+    problem = image_problem(data)
+    if problem:
+        raise refuse(problem)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE if flags is None else flags)
+    except cv2.error as exc:  # what the checks above do not catch (other formats): OpenCV's reason, one line
+        why = "too large for OpenCV" if "CV_IO_MAX_IMAGE_PIXELS" in str(exc) else (exc.err or "").strip()
+        raise refuse(f"cannot be decoded ({why or 'OpenCV refused it'})")
+    if img is None or img.size == 0:
+        raise refuse("cannot be read as an image (not a png, jpg, bmp, pgm or tiff OpenCV decodes)")
+    return img
 
 
 @dataclass(frozen=True)
@@ -169,16 +299,12 @@ class FolderCapture:
     name = "folder"
 
     def __init__(self, folder: Path, fps: float = 40.0, loop: bool = False):
-        import cv2
-
         self.files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_EXTS)
         if not self.files:
             raise UserError(f"camera {folder}: no images ({', '.join(IMAGE_EXTS)}) in this folder")
         self.frame_size = None  # (width, height), the same for every image
         for path in self.files:
-            img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-            if img is None:
-                raise UserError(f"camera {path}: cannot be read as an image; remove it from the folder or replace it")
+            img = read_image(path, who="camera ", fix="remove it from the folder or replace it")
             size = (img.shape[1], img.shape[0])
             if self.frame_size is None:
                 self.frame_size, first = size, path
@@ -189,7 +315,6 @@ class FolderCapture:
         self.k = 0
         self.next_t = None
         self.dropped = 0
-        self._cv2 = cv2
 
     def poll(self, now: float) -> list[Frame]:
         if self.next_t is None:
@@ -197,7 +322,10 @@ class FolderCapture:
         out = []
         while now >= self.next_t and (self.k < len(self.files) or self.loop):
             path = self.files[self.k % len(self.files)]
-            img = self._cv2.imread(str(path), self._cv2.IMREAD_GRAYSCALE)
+            try:
+                img = read_image(path)
+            except UserError:
+                img = None
             if img is not None and (img.shape[1], img.shape[0]) == self.frame_size:
                 out.append(Frame(img, self.next_t, self.k))
             else:

@@ -417,13 +417,11 @@ def once(vision_cfg, image_path: str) -> int:
     from pathlib import Path
 
     from ..node.pose import build_estimator
+    from .capture import read_image
 
     p = Path(image_path)
-    if not p.is_file():
-        raise UserError(f"--once {image_path}: no such file; give an image (png, jpg)")
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise UserError(f"--once {image_path}: cannot be read as an image; give a png or jpg")
+    fix = "--once takes one image (png, jpg); to play a folder of images, give it to --camera" if p.is_dir() else ""
+    img = read_image(p, cv2.IMREAD_UNCHANGED, who="--once ", fix=fix)
     est = build_estimator(vision_cfg)
     h, w = img.shape[:2]
     if (w, h) != (est.cam.width, est.cam.height):

@@ -1,0 +1,107 @@
+"""Hostile image files at the three entry points that read them (`vision --once`, `calibrate`,
+`vision --camera FOLDER`): one line naming the file and what is wrong, exit 2, no traceback and
+no decoder chatter on stderr. The files are made here; the good ones are OpenCV's tutorial photos."""
+
+import shutil
+import struct
+import zlib
+from pathlib import Path
+
+import pytest
+
+from clover_stsmc.cli import main
+
+PHOTOS = Path(__file__).parent / "data" / "opencv_charuco"
+CAMERA_640 = str(Path(__file__).parent.parent / "calibration" / "clover4_640x480.yaml")
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def huge_png(path: Path, w=50000, h=50000) -> Path:
+    """A valid-looking PNG of a few dozen bytes whose header claims w x h grey pixels."""
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+                     + _chunk(b"IDAT", zlib.compress(b"\x00" * 10)) + _chunk(b"IEND", b""))
+    return path
+
+
+def truncated_jpeg(path: Path, n=2000) -> Path:
+    path.write_bytes((PHOTOS / "img_00.jpg").read_bytes()[:n])
+    return path
+
+
+def truncated_png(path: Path) -> Path:
+    import cv2
+
+    ok, buf = cv2.imencode(".png", cv2.imread(str(PHOTOS / "img_00.jpg")))
+    path.write_bytes(buf.tobytes()[:20000])
+    return path
+
+
+def one_error_line(capfd, *names) -> str:
+    cap = capfd.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in cap.err and "cv2.error" not in cap.err, cap.err
+    for name in names:
+        assert name in lines[0], lines[0]
+    return lines[0]
+
+
+def photo_folder(tmp_path: Path, name: str) -> Path:
+    d = tmp_path / name
+    d.mkdir()
+    for p in sorted(PHOTOS.glob("img_*.jpg")):
+        shutil.copy(p, d / p.name)
+    return d
+
+
+HOSTILE = {"huge": (huge_png, "zz.png", ("50000x50000", "too large")),
+           "truncated jpeg": (truncated_jpeg, "zz.jpg", ("truncated JPEG", "FFD9")),
+           "truncated png": (truncated_png, "zz.png", ("truncated PNG", "IEND"))}
+
+
+@pytest.mark.parametrize("kind", list(HOSTILE))
+def test_once_on_a_hostile_image_is_one_line_exit_2(tmp_path, capfd, kind):
+    make, name, words = HOSTILE[kind]
+    path = make(tmp_path / name)
+    # the right size of calibration: a cut 640x480 photo used to pass as a frame without markers
+    assert main(["vision", "--once", str(path), "--map", "cmit", "--camera-info", CAMERA_640]) == 2
+    line = one_error_line(capfd, str(path), *words)
+    assert "Premature end" not in line and capfd.readouterr().out == ""
+
+
+@pytest.mark.parametrize("kind", list(HOSTILE))
+def test_calibrate_on_a_folder_with_a_hostile_image_names_it(tmp_path, capfd, kind):
+    make, name, words = HOSTILE[kind]
+    d = photo_folder(tmp_path, "photos")
+    make(d / name)
+    out = tmp_path / "cam.yaml"
+    assert main(["calibrate", str(d), "--out", str(out)]) == 2
+    one_error_line(capfd, name, *words)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("kind", list(HOSTILE))
+def test_a_camera_folder_with_a_hostile_image_names_it(tmp_path, capfd, kind):
+    make, name, words = HOSTILE[kind]
+    d = photo_folder(tmp_path, "frames")
+    make(d / name)
+    assert main(["vision", "--camera", str(d), "--map", "cmit", "--camera-info", CAMERA_640, "--duration-s", "1",
+                 "--quiet"]) == 2
+    one_error_line(capfd, name, *words)
+
+
+def test_once_on_a_directory_says_it_is_one_and_what_to_give(tmp_path, capfd):
+    d = photo_folder(tmp_path, "frames")
+    assert main(["vision", "--once", str(d), "--map", "cmit"]) == 2
+    line = one_error_line(capfd, str(d), "is a directory", "--camera")
+    assert "no such file" not in line
+
+
+def test_the_good_photos_still_read(tmp_path, capfd):
+    import json
+
+    assert main(["vision", "--once", str(PHOTOS / "img_01.jpg"), "--map", "cmit", "--camera-info", CAMERA_640]) == 1
+    cap = capfd.readouterr()
+    assert json.loads(cap.out)["image"].endswith("img_01.jpg") and "error" not in cap.err
