@@ -59,6 +59,7 @@ class Snapshot:
 
     connection: str = ""
     connected: bool = False
+    pose: str = "mavlink"  # the node's pose source (node.pose; aruco when a camera is checked)
     mode: str = "UNKNOWN"
     armed: bool = False
     landed_state: int = 0
@@ -347,16 +348,7 @@ def check_ev_fusion(s: Snapshot) -> list[Check]:
     if hgt is None:
         out.append(_missing("EKF2_HGT_REF", "EKF2 > height reference"))
     else:
-        h = int(hgt)
-        name = HGT_REF.get(h, "unknown")
-        if h == 3:
-            out.append(Check("EKF2_HGT_REF", OK, f"3 ({name})"))
-        elif h == 2:
-            out.append(Check("EKF2_HGT_REF", WARN, f"2 ({name})", "set EKF2_HGT_REF to 3 (vision): PX4's height then "
-                             "is the map's; the rangefinder's differs over anything on the floor"))
-        else:
-            out.append(Check("EKF2_HGT_REF", FAIL, f"{h} ({name})", "set EKF2_HGT_REF to 3 (vision): indoors "
-                             "the barometer drifts and there is no GNSS, so PX4's height leaves the camera's"))
+        out.append(_check_height_reference(s, int(hgt)))
     d = _p(s, "EKF2_EV_DELAY")
     if d is None:
         out.append(_missing("EKF2_EV_DELAY", "EKF2 > vision delay"))
@@ -376,6 +368,26 @@ def check_ev_fusion(s: Snapshot) -> list[Check]:
         if v is not None and int(v) != 0:
             out.append(Check(name, WARN, f"{int(v)}", f"set {name} to 0 to fly on the camera: {why}"))
     return out
+
+
+def _check_height_reference(s: Snapshot, h: int) -> Check:
+    name = HGT_REF.get(h, "unknown")
+    if s.pose != "aruco":
+        # The node sends no vision pose: PX4 holds its height on whatever the vehicle carries
+        # (GNSS outdoors, motion capture as vision), which is its integrator's choice, not ours.
+        if h in HGT_REF:
+            return Check("EKF2_HGT_REF", OK, f"{h} ({name}; PX4's own on pose {s.pose})")
+        return Check("EKF2_HGT_REF", WARN, f"{h} (unknown)", "set EKF2_HGT_REF to the height source the vehicle "
+                     "carries (0 barometer, 1 GNSS, 2 rangefinder, 3 vision), then reboot PX4: it reads it at boot")
+    reboot = "; reboot PX4 after setting it (it reads the height reference at boot only)"
+    if h == 3:
+        return Check("EKF2_HGT_REF", OK, f"3 ({name})")
+    if h == 2:
+        return Check("EKF2_HGT_REF", WARN, f"2 ({name})", "on a Clover's rangefinder it flies; set EKF2_HGT_REF to "
+                     "3 (vision) for PX4's height to be the map's (the rangefinder's differs over anything on the "
+                     "floor)" + reboot)
+    return Check("EKF2_HGT_REF", FAIL, f"{h} ({name})", "set EKF2_HGT_REF to 3 (vision): indoors the barometer "
+                 "drifts and there is no GNSS, so PX4's height leaves the camera's" + reboot)
 
 
 def check_rangefinder(s: Snapshot) -> list[Check]:
@@ -836,8 +848,11 @@ def gather(cfg, camera: str | None = None, map_path: str | None = None, listen_s
     from .node.link import M, Link
 
     nc = cfg.node
+    spec = camera or cfg.vision.camera
+    # A camera checked here feeds PX4 its pose as the node would: PX4 must fuse it as on pose aruco.
     snap = Snapshot(connection=nc.connection, wall_time_s=time.time(), cpu_count=os.cpu_count() or 1,
-                    min_battery_pct=nc.min_battery_pct, rate_hz=cfg.control.rate_hz)
+                    min_battery_pct=nc.min_battery_pct, rate_hz=cfg.control.rate_hz,
+                    pose="aruco" if spec else nc.pose)
     try:
         snap.load_avg = os.getloadavg()
     except (OSError, AttributeError):
@@ -855,7 +870,6 @@ def gather(cfg, camera: str | None = None, map_path: str | None = None, listen_s
     link.listeners.append(lis)
     sampler = None
     try:
-        spec = camera or cfg.vision.camera
         if spec:
             sampler = _VisionSampler(cfg.vision, spec, marker_map, link, MonotonicClock(),
                                      forward=cfg.vision.forward_to_px4)

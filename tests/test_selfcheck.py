@@ -50,7 +50,7 @@ def good(**kw) -> Snapshot:
                        processed=40, ids_seen=(44, 45, 54, 55),
                        poses=[((4.5, 4.5, -2.5), (0.01, -0.01, 0.02), 4, (0.01, 0.01, 0.02))],
                        optical_axis="downward", cable="backward")
-    s = Snapshot(connection="udpin:127.0.0.1:1", connected=True, mode="AUTO.LOITER", landed_state=1,
+    s = Snapshot(connection="udpin:127.0.0.1:1", connected=True, pose="aruco", mode="AUTO.LOITER", landed_state=1,
                  sw_version=(1 << 24) | (15 << 16) | (4 << 8) | 255, params=dict(GOOD_PARAMS),
                  local_rate_hz=30.0, local_age_s=0.02, local_pos_ned_m=(4.52, 4.49, -2.48), estimator_flags=47,
                  attitude_rad=(0.0, 0.0, 0.0), voltage_v=16.4, battery_pct=90, rc=(8, 255),
@@ -106,6 +106,25 @@ def test_ev_delay_fix_says_why_it_must_be_zero():
     c = named(sc.run_checks(with_param(EKF2_EV_DELAY=25.0)), "EKF2_EV_DELAY")
     assert "25 ms" in c.detail and "capture time" in c.fix and "TIMESYNC" in c.fix
     assert named(sc.run_checks(with_param(EKF2_EV_DELAY=0.2)), "EKF2_EV_DELAY").level == OK
+
+
+@pytest.mark.parametrize("pose", ["mavlink", "sitl"])
+@pytest.mark.parametrize("hgt", [0, 1, 2, 3])
+def test_the_height_reference_of_a_vehicle_not_on_our_camera_is_px4s_choice(pose, hgt):
+    """On PX4's own position (GNSS, motion capture) or the simulator's truth the node sends no
+    vision pose: whatever height PX4 fuses passes."""
+    checks = sc.run_checks(good(pose=pose, camera=None, params={**GOOD_PARAMS, "EKF2_HGT_REF": hgt}))
+    c = named(checks, "EKF2_HGT_REF")
+    assert c.level in (OK, WARN) and c.detail.startswith(f"{hgt} "), c
+    assert sc.exit_code(checks) == 0
+
+
+@pytest.mark.parametrize("hgt,level", [(3, OK), (2, WARN), (1, FAIL), (0, FAIL)])
+def test_the_height_reference_on_our_camera_is_vision_or_a_clovers_rangefinder(hgt, level):
+    c = named(sc.run_checks(with_param(EKF2_HGT_REF=hgt)), "EKF2_HGT_REF")
+    assert c.level == level, c
+    if level != OK:
+        assert "EKF2_HGT_REF" in c.fix and "reboot" in c.fix, c  # PX4 reads it at boot only
 
 
 def test_vision_height_without_vision_height_fusion_fails():
@@ -281,8 +300,9 @@ def sitl(camera: bool = False):
 
 
 def config(port: int, **vision) -> Config:
+    """The node on its camera's pose (a Clover on ArUco markers), on the simulator at `port`."""
     c = Config()
-    return replace(c, node=replace(c.node, connection=f"udpin:127.0.0.1:{port}"),
+    return replace(c, node=replace(c.node, connection=f"udpin:127.0.0.1:{port}", pose="aruco"),
                    vision=replace(c.vision, **vision))
 
 
@@ -341,6 +361,26 @@ def test_each_wrong_parameter_on_the_sitl_is_named_with_its_fix(px4, name, value
     assert c.level == level and name in c.fix, c
     assert [x for x in checks if x.level == FAIL and x.name != name] == []
     assert sc.exit_code(checks) == (1 if level == FAIL else 0)
+
+
+def test_a_gnss_height_reference_on_the_sitl_passes_on_px4s_pose_and_fails_on_the_camera(px4):
+    srv, port = px4
+    old, ptype = srv.ap.params["EKF2_HGT_REF"]
+    param_set(srv, "EKF2_HGT_REF", 1, ptype)
+    try:
+        c = config(port)
+        on_px4 = sc.run_checks(sc.gather(replace(c, node=replace(c.node, pose="mavlink")), listen_s=1.2,
+                                         local=False))
+        on_camera = sc.run_checks(sc.gather(replace(c, node=replace(c.node, pose="aruco")), listen_s=1.2,
+                                            local=False))
+    finally:
+        param_set(srv, "EKF2_HGT_REF", old, ptype)
+    gnss = named(on_px4, "EKF2_HGT_REF")
+    assert gnss.level in (OK, WARN) and gnss.detail.startswith("1 (GNSS"), gnss
+    assert sc.exit_code(on_px4) == 0, [x for x in on_px4 if x.level == FAIL]
+    vision = named(on_camera, "EKF2_HGT_REF")
+    assert vision.level == FAIL and "reboot" in vision.fix, vision
+    assert sc.exit_code(on_camera) == 1
 
 
 def test_the_sitl_places_a_vision_sample_where_ekf2_would(px4):
