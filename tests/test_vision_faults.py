@@ -431,7 +431,10 @@ def test_real_photos_calibrate_and_its_messages(tmp_path, capsys):
     out = str(tmp_path / "cam.yaml")
     assert main(["calibrate", str(tmp_path), "--out", out]) == 0  # the tutorial board is the default
     res = capsys.readouterr()
-    assert "4 of 4 images" in res.out and "img_03.jpg" in res.out and not res.err
+    assert "4 of 4 images" in res.out and "img_03.jpg" in res.out
+    # four views pin fx down to 3.5 % only (OpenCV's own fit of them: 452.5, ours 457.3 +- 15.8): said, nothing else
+    said = res.err.strip().splitlines()
+    assert len(said) == 1 and "intrinsics loose" in said[0] and "fx 457.3 ± 15.8" in said[0], res.err
     from clover_stsmc.vision.camera import load_camera_info
 
     K_opencv = tutorial_board()[2].K

@@ -21,6 +21,17 @@ PROBE_DICTIONARIES = ("DICT_4X4_1000", "DICT_5X5_1000", "DICT_6X6_1000", "DICT_7
                       "DICT_APRILTAG_36h11")
 MAX_SANE_COEFFICIENT = 50.0  # the Clover's wide-angle lens needs 0.57 at most; hundreds is a fit gone wild
 OUTLIER_IMAGE_PX = 1.0  # an image this far above the others' median reprojection error is named
+MIN_IMAGES = 4  # with the board found in them
+MIN_DISTINCT_VIEWS = 3  # Zhang's method needs three views of a plane in different poses for fx, fy, cx, cy
+# Two views whose common ChArUco corners moved less than this (median) are the same view: the
+# solver counts them twice but they constrain nothing more than one. OpenCV's four tutorial
+# photos are 17-83 px apart.
+SAME_VIEW_PX = 1.5
+MIN_COMMON_CORNERS = 4
+# A 1-sigma above this is a fit the views do not pin down: the focal length as a share of itself
+# (2 % of it is 2 % of every distance the estimator measures), the principal point of the image's side.
+MAX_FOCAL_STD = 0.02
+MAX_CENTRE_STD = 0.02
 
 
 @dataclass(frozen=True)
@@ -50,6 +61,27 @@ class Calibration:
     images_total: int
     per_image_rms_px: tuple = ()  # (name, px) of every image used
     warnings: tuple = ()  # the fit is written but looks wrong: one line each
+    # 1-sigma of fx, fy, cx, cy in px, from the solver's covariance (calibrateCameraExtended); None
+    # for the equidistant model, whose OpenCV solver does not give it
+    std_px: tuple | None = None
+    skipped: tuple = ()  # (name, why) of every image left out
+    same_views: tuple = ()  # groups (tuples of names) of images that show one view
+
+    def lines(self) -> list[str]:
+        """What calibrate prints: the intrinsics with their 1-sigma, the error, the images."""
+        K = self.camera.K
+        vals = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        if self.std_px is None:
+            intr = " ".join(f"{n} {v:.2f}" for n, v in zip(("fx", "fy", "cx", "cy"), vals)) + " (no 1-sigma: " \
+                   f"OpenCV's {self.camera.model} solver gives none)"
+        else:
+            intr = " ".join(f"{n} {v:.2f} ± {e:.2f}" for n, v, e in zip(("fx", "fy", "cx", "cy"), vals, self.std_px))
+        out = [f"{self.camera.width}x{self.camera.height}, {intr} px (1-sigma); reprojection RMS {self.rms_px:.3f} px "
+               f"over {self.images_used} of {self.images_total} images",
+               "per image: " + ", ".join(f"{n} {e:.2f} px" for n, e in self.per_image_rms_px)]
+        if self.skipped:
+            out.append("left out: " + ", ".join(f"{n} ({why})" for n, why in self.skipped))
+        return out
 
 
 def _names(images, names):
@@ -68,7 +100,7 @@ def calibrate(images: list, spec: BoardSpec = BoardSpec(), model: str = "plumb_b
     board = spec.board()
     det = cv2.aruco.CharucoDetector(board)
     size = images[0].shape[1], images[0].shape[0]
-    obj_all, img_all, used = [], [], []
+    obj_all, img_all, used, views, skipped = [], [], [], [], []
     marker_ids: list = []  # per image, the board dictionary's markers found
     for name, im in zip(names, images):
         gray = to_gray8(im)
@@ -77,17 +109,25 @@ def calibrate(images: list, spec: BoardSpec = BoardSpec(), model: str = "plumb_b
                             f"{size[0]}x{size[1]}; calibrate with images of one size (the camera's)")
         ch_corners, ch_ids, _, mk_ids = det.detectBoard(gray)
         marker_ids.append(() if mk_ids is None else tuple(int(i) for i in mk_ids.reshape(-1)))
-        if ch_ids is None or len(ch_ids) < min_corners:
-            continue
-        obj, img = board.matchImagePoints(ch_corners, ch_ids)
+        n_corners = 0 if ch_ids is None else len(ch_ids)
+        obj = img = None
+        if n_corners >= min_corners:
+            obj, img = board.matchImagePoints(ch_corners, ch_ids)
         if obj is None or len(obj) < min_corners:
+            skipped.append((name, f"board not found: {len(marker_ids[-1])} {spec.dictionary} markers, {n_corners} "
+                                  f"ChArUco corners, {min_corners} needed"))
             continue
         obj_all.append(obj.astype(np.float32))
         img_all.append(img.astype(np.float32))
         used.append(name)
-    if len(obj_all) < 4:
-        raise UserError(f"calibrate: the board was found in {len(obj_all)} of {len(images)} images; need at least 4: "
+        views.append((np.asarray(ch_ids).reshape(-1), np.asarray(ch_corners, float).reshape(-1, 2)))
+    if not obj_all:
+        raise UserError(f"calibrate: the board was found in 0 of {len(images)} images; need at least {MIN_IMAGES}: "
                         + _diagnose(images, marker_ids, spec))
+    same = same_views(views, used)
+    distinct = len(used) - sum(len(g) - 1 for g in same)
+    if len(obj_all) < MIN_IMAGES or distinct < MIN_DISTINCT_VIEWS:
+        raise UserError(_too_few(len(obj_all), len(images), distinct, same, skipped))
     if model == "equidistant":
         K, D = np.eye(3), np.zeros((4, 1))
         flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
@@ -99,13 +139,82 @@ def calibrate(images: list, spec: BoardSpec = BoardSpec(), model: str = "plumb_b
             raise UserError("calibrate: the equidistant (fisheye) fit did not converge on these views; "
                             "add views with the board near the image's corners, or use --model plumb_bob")
         per = [_rms(cv2.fisheye.projectPoints(oo, r, t, K, D)[0], ii) for oo, ii, r, t in zip(o, i, rvecs, tvecs)]
+        std = None
     else:
         flags = cv2.CALIB_RATIONAL_MODEL if model == "rational_polynomial" else 0
-        rms, K, D, rvecs, tvecs = cv2.calibrateCamera(obj_all, img_all, size, None, None, flags=flags)
+        rms, K, D, rvecs, tvecs, std_intr, _, _ = cv2.calibrateCameraExtended(obj_all, img_all, size, None, None,
+                                                                             flags=flags)
         per = [_rms(cv2.projectPoints(oo, r, t, K, D)[0], ii) for oo, ii, r, t in zip(obj_all, img_all, rvecs, tvecs)]
+        std = tuple(float(v) for v in np.asarray(std_intr, float).reshape(-1)[:4])
     cam = CameraInfo(size[0], size[1], np.asarray(K, float), np.asarray(D, float).reshape(-1), model, "camera")
-    return Calibration(cam, float(rms), len(obj_all), len(images), tuple(zip(used, per)),
-                       tuple(fit_warnings(cam, per, used)))
+    warnings = [f"{n}: left out, {why}" for n, why in skipped]
+    warnings += [f"{' and '.join(g)} show the same view (their ChArUco corners lie within {SAME_VIEW_PX:g} px): "
+                 f"a copy adds nothing the fit can use and makes the error look smaller; keep one, take other views"
+                 for g in same]
+    warnings += std_warnings(cam, std)
+    warnings += fit_warnings(cam, per, used)
+    return Calibration(cam, float(rms), len(obj_all), len(images), tuple(zip(used, per)), tuple(warnings), std,
+                       tuple(skipped), tuple(same))
+
+
+def same_views(views, names) -> list[tuple]:
+    """Groups of names whose images show the board where another of the group does: the median
+    distance over their common ChArUco corners under SAME_VIEW_PX (a copy of a file, or a photo
+    taken again without moving). `views`: (ids, (N, 2) corners) per image."""
+    parent = list(range(len(views)))
+
+    def root(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    for a in range(len(views)):
+        for b in range(a + 1, len(views)):
+            common, ia, ib = np.intersect1d(views[a][0], views[b][0], return_indices=True)
+            if len(common) < MIN_COMMON_CORNERS:
+                continue
+            moved = np.linalg.norm(views[a][1][ia] - views[b][1][ib], axis=1)
+            if float(np.median(moved)) < SAME_VIEW_PX:
+                parent[root(b)] = root(a)
+    groups: dict = {}
+    for k in range(len(views)):
+        groups.setdefault(root(k), []).append(names[k])
+    return [tuple(g) for g in groups.values() if len(g) > 1]
+
+
+def _too_few(found: int, total: int, distinct: int, same, skipped) -> str:
+    """The board was found (so the layout and dictionary match), but in too few distinct views."""
+    if distinct < found:
+        copies = "; ".join(" = ".join(g) for g in same)
+        what = f"the board was found in {found} of {total} images but they show only {distinct} distinct " \
+               f"view{'s' if distinct != 1 else ''} ({copies})"
+    else:
+        what = f"the board was found in {found} of {total} images"
+    left = f"; left out: {', '.join(f'{n} ({why})' for n, why in skipped)}" if skipped else ""
+    return (f"calibrate: too few images: {what}; need at least {MIN_IMAGES} images of at least {MIN_DISTINCT_VIEWS} "
+            f"distinct views (10-20 are better): photograph the board tilted, at several distances and reaching the "
+            f"image's corners{left}")
+
+
+def std_warnings(cam: CameraInfo, std) -> list[str]:
+    """The intrinsics the views leave loose: a focal length's 1-sigma above MAX_FOCAL_STD of it, the
+    principal point's above MAX_CENTRE_STD of the image's side."""
+    if std is None:
+        return []
+    K = cam.K
+    loose = []
+    for name, v, e, scale, limit in (("fx", K[0, 0], std[0], K[0, 0], MAX_FOCAL_STD),
+                                     ("fy", K[1, 1], std[1], K[1, 1], MAX_FOCAL_STD),
+                                     ("cx", K[0, 2], std[2], cam.width, MAX_CENTRE_STD),
+                                     ("cy", K[1, 2], std[3], cam.height, MAX_CENTRE_STD)):
+        if not e <= limit * abs(scale):  # a NaN sigma is loose too
+            of = "of it" if name in ("fx", "fy") else f"of the image's {'width' if name == 'cx' else 'height'}"
+            loose.append(f"{name} {v:.1f} ± {e:.1f} px ({100 * e / abs(scale):.1f} % {of})")
+    if not loose:
+        return []
+    return [f"the views leave the intrinsics loose: {', '.join(loose)} (1-sigma): "
+            f"add views, tilted up to 45 degrees, at several distances and reaching the image's corners"]
 
 
 def _rms(projected, observed) -> float:
