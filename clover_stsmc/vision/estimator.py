@@ -419,8 +419,7 @@ class PoseEstimator:
         if n_seen > self.cfg.consensus_min_seen and len(obj) < self.cfg.consensus_fraction * n_seen:
             # Markers are dropped one at a time as outliers; when most of them go, the few that
             # remain are not the truth outvoting a misprint but a map that does not match the floor.
-            return self._reject("rejected_consensus", "most map markers in view disagree: check the map "
-                                "(mirrored, first id, spacing)", f"{len(obj)} of {n_seen} agree")
+            return self._reject("rejected_consensus", self._disagreement_hint(), f"{len(obj)} of {n_seen} agree")
         if sol is None:
             return self._reject("rejected_reprojection", "no consistent solution")
         R_cm, tvec, known = sol
@@ -468,6 +467,18 @@ class PoseEstimator:
         return pose
 
     # ------------------------------------------------------------------ internals
+    def _disagreement_hint(self) -> str:
+        """Why most markers in view disagree, with the three suspects named by what they hold: the map
+        (mirrored, shifted), the calibration (another camera's, or another size's: its focal length
+        scales every distance, and each marker then lands elsewhere), and the markers' length (a
+        marker measured 0.03 m where it is 0.02 looks half again as far as the rest)."""
+        lengths = sorted({round(m.length_m, 4) for m in self.map.markers})
+        length = f"{lengths[0]:g} m" if len(lengths) == 1 else f"{lengths[0]:g}-{lengths[-1]:g} m"
+        c = self.cam
+        return (f"most map markers in view disagree: check the map {self.map.source} (mirrored, first id, spacing), "
+                f"its marker length ({length}: as printed?) and the calibration (camera_info {c.source}, "
+                f"{c.name}: {c.width}x{c.height}, fx {c.K[0, 0]:.0f} px: this camera's, at this size?)")
+
     def _reject(self, counter: str, reason: str, figures: str = ""):
         """Count a refused frame under its whole reason; the figures (which differ every frame and
         would make every key unique) go only to last_reason."""
