@@ -712,6 +712,7 @@ class _Listener:
         self.local_pos_ned_m = None
         self.attitude_rad = None
         self.rtts: list = []
+        self.timesync_sent: set = set()  # ts1 of our own requests (time.monotonic_ns at the send)
 
     def __call__(self, msg, now: float):
         kind = msg.get_type()
@@ -741,10 +742,28 @@ class _Listener:
             a = (msg.roll, msg.pitch, msg.yaw)
             if all(math.isfinite(v) for v in a):
                 self.attitude_rad = a
-        elif kind == "TIMESYNC" and msg.tc1 != 0:
-            rtt = now - msg.ts1 * 1e-9  # ts1 is the Link's own `now` when it asked
+        elif kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 in self.timesync_sent:
+            # The real clock at the answer's arrival against ours at the send: `now` is the poll's
+            # start (an answer within the same poll read 0.0 ms) and may be a simulator's clock.
+            self.timesync_sent.discard(msg.ts1)
+            rtt = (time.monotonic_ns() - msg.ts1) * 1e-9
             if 0 <= rtt < 5.0:
                 self.rtts.append(rtt)
+
+
+TIMESYNC_WAIT_S = 0.1  # polled tightly this long for the answer; a later one still counts
+
+
+def _timesync_probe(link, lis: _Listener, clock):
+    """One TIMESYNC request of our own, stamped with the real clock, and a tight wait for its
+    answer (the listen loop's sleep would otherwise be part of the round trip)."""
+    ts1 = time.monotonic_ns()
+    lis.timesync_sent.add(ts1)
+    link.conn.mav.timesync_send(0, ts1)
+    deadline = time.monotonic() + TIMESYNC_WAIT_S
+    while ts1 in lis.timesync_sent and time.monotonic() < deadline:
+        link.poll(clock())
+        time.sleep(0.0002)
 
 
 class _VisionSampler:
@@ -893,6 +912,7 @@ def gather(cfg, camera: str | None = None, map_path: str | None = None, listen_s
                     for name in PARAMS:
                         if name not in lis.params:
                             link.request_param(name)
+                    _timesync_probe(link, lis, clock)
                 link.poll(now)
                 if sampler is not None:
                     sampler.poll(now)
@@ -919,7 +939,7 @@ def gather(cfg, camera: str | None = None, map_path: str | None = None, listen_s
                 snap.local_age_s = last_poll - ts[-1]  # at the last look, not after the slow parts
                 snap.local_pos_ned_m = lis.local_pos_ned_m
             snap.timesync_answers = len(lis.rtts)
-            # The fastest answer is the link's: the others waited for this loop's slower parts too.
+            # The fastest: an answer read late (past the tight wait) waited for this loop too.
             snap.timesync_rtt_s = min(lis.rtts) if lis.rtts else None
             if link.px4_offset_s is not None:
                 snap.px4_uptime_s = last_poll + link.px4_offset_s

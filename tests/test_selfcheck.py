@@ -383,6 +383,38 @@ def test_a_gnss_height_reference_on_the_sitl_passes_on_px4s_pose_and_fails_on_th
     assert sc.exit_code(on_camera) == 1
 
 
+def stepped_clock(step_s: float = 0.05):
+    """A clock that moves in steps, as a simulator's clock read from its datagrams does."""
+    return lambda: math.floor(time.monotonic() / step_s) * step_s
+
+
+def test_the_timesync_round_trip_is_measured_from_the_send_to_the_answer(px4):
+    """The round trip is the real time from our TIMESYNC request to PX4's answer to it, whatever
+    clock the check runs on: not the poll's start against itself (0.0 ms)."""
+    srv, port = px4
+    quick = sc.gather(config(port), listen_s=1.5, local=False, clock=stepped_clock())
+    assert quick.timesync_answers >= 2
+    assert 20e-6 < quick.timesync_rtt_s < 0.02, quick.timesync_rtt_s  # loopback: well under a step
+    # PX4 (the simulator's own server) answers each request 25 ms late: 25 ms and a little is read.
+    late_s = 0.025
+    handle = srv.handle
+
+    def slow_timesync(msg):
+        if msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
+            time.sleep(late_s)
+        handle(msg)
+
+    srv.handle = slow_timesync
+    try:
+        snap = sc.gather(config(port), listen_s=1.5, local=False, clock=stepped_clock())
+    finally:
+        srv.handle = handle
+    assert snap.timesync_answers >= 2
+    assert late_s <= snap.timesync_rtt_s < late_s + 0.02, snap.timesync_rtt_s
+    c = named(sc.run_checks(snap), "TIMESYNC")
+    assert c.level == OK and f"round trip {snap.timesync_rtt_s * 1e3:.1f} ms" in c.detail, c
+
+
 def test_the_sitl_places_a_vision_sample_where_ekf2_would(px4):
     """PX4 subtracts EKF2_EV_DELAY from the stamp it already TIMESYNC'd: a non-zero delay makes a
     capture-time stamp look that much older (and, in motion, wrong)."""
