@@ -46,3 +46,19 @@ def test_a_wrong_marker_length_is_named_as_a_suspect(tmp_path, capfd):
     assert main(["vision", "--once", str(photo), "--map", str(path), "--camera-info", CLOVER_640]) == 1
     reason = json.loads(capfd.readouterr().out)["reason"]
     assert "clover4_640x480.yaml" in reason and "fx 332" in reason and "marker length (0.02 m" in reason, reason
+
+
+# ---------------------------------------------------------------------------------- the dictionary
+def test_once_puts_the_dictionary_hint_into_its_reason(tmp_path, capfd):
+    from sitl.camera import SyntheticCamera
+    from tests.test_vision_faults import six_by_six_map
+
+    m6, path = six_by_six_map(tmp_path)  # a Clover .txt map: DICT_4X4_250 unless told
+    frame = tmp_path / "frame.png"
+    cv2.imwrite(str(frame), SyntheticCamera(m6, clover_camera(320, 240)).render([1.0, 1.0, -1.5], np.eye(3)))
+    assert main(["vision", "--once", str(frame), "--map", str(path)]) == 1
+    cap = capfd.readouterr()
+    rec = json.loads(cap.out)
+    assert rec["pose"] is None and rec["reason"].startswith("no map markers in view"), rec["reason"]
+    assert "DICT_6X6_250" in rec["reason"] and "--dictionary DICT_6X6_250" in rec["reason"], rec["reason"]
+    assert main(["vision", "--once", str(frame), "--map", str(path), "--dictionary", "DICT_6X6_250"]) == 0

@@ -376,7 +376,11 @@ class PoseEstimator:
                 keep &= ~twice
         self.detections = Detections(corners_px, ids, why)
         if not keep.any():
-            return self._reject("no_markers", "no map markers in view")
+            # The dictionary's hint, where the frame's JSON reason and the page carry it, not only the log.
+            foreign = self.stats.foreign_dictionary
+            return self._reject("no_markers", "no map markers in view", foreign and (
+                f"the map {self.map.source} is {self.map.dictionary} but the frames show {foreign} markers: give "
+                f"the map's dictionary, --dictionary {foreign} or dictionary: in a YAML map"))
         n_seen = int(keep.sum())
         obj = self.map.corners()[idx[keep]]  # (M, 4, 3)
         img = self._undistort(corners_px[keep].reshape(-1, 2)).reshape(-1, 4, 2)
