@@ -619,6 +619,16 @@ def decode_param(value: float, ptype: int):
     return float(value)
 
 
+def _camera_error(spec: str, text: str) -> str:
+    """The finding of the check named "camera": the device first, not the word again (the
+    capture's own errors start "camera SPEC: ...", for the command line)."""
+    for prefix in (f"camera {spec!r}", f"camera {spec}", "camera"):
+        if text.startswith(prefix):
+            text = text[len(prefix):].lstrip(": ")
+            break
+    return f"{spec}: {text}"
+
+
 def _direction(v) -> str:
     """A body FRD vector in the Clover's words."""
     names = (("forward", "backward"), ("right", "left"), ("downward", "upward"))
@@ -800,7 +810,7 @@ class _VisionSampler:
         try:
             self.capture = open_capture(camera_spec, clock, vc.fps, cam.width, cam.height)
         except UserError as exc:
-            c.error = str(exc)
+            c.error = _camera_error(camera_spec, str(exc))
 
     def poll(self, now: float):
         import numpy as np
@@ -811,7 +821,7 @@ class _VisionSampler:
         try:
             frames = self.capture.poll(now)
         except Exception as exc:  # a broken device is a finding here, not a crash
-            c.error = f"camera: {exc}"
+            c.error = _camera_error(c.spec, str(exc))
             return
         if not frames:
             return
@@ -823,7 +833,7 @@ class _VisionSampler:
         f = frames[-1]
         img = f.image
         if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim not in (2, 3):
-            c.error = f"camera: frames of {getattr(img, 'dtype', type(img))}, expected 8-bit images"
+            c.error = f"{c.spec}: frames of {getattr(img, 'dtype', type(img))}, expected 8-bit images"
             return
         h, w = img.shape[:2]
         c.frame_size = (w, h)

@@ -415,6 +415,16 @@ def test_the_timesync_round_trip_is_measured_from_the_send_to_the_answer(px4):
     assert c.level == OK and f"round trip {snap.timesync_rtt_s * 1e3:.1f} ms" in c.detail, c
 
 
+def test_a_camera_that_does_not_open_is_named_once(px4, tmp_path):
+    srv, port = px4
+    for spec, said in (("/dev/video99", "/dev/video99: no such device"), (str(tmp_path), f"{tmp_path}: no images")):
+        checks = sc.run_checks(sc.gather(config(port, camera=spec), listen_s=0.5, local=False))
+        c = named(checks, "camera")
+        assert c.level == FAIL and c.detail.startswith(said), c
+        line = next(x for x in sc.format_report(checks) if x.startswith("FAIL") and " camera " in x)
+        assert line.split().count("camera") == 1, line
+
+
 def test_the_sitl_places_a_vision_sample_where_ekf2_would(px4):
     """PX4 subtracts EKF2_EV_DELAY from the stamp it already TIMESYNC'd: a non-zero delay makes a
     capture-time stamp look that much older (and, in motion, wrong)."""
