@@ -62,3 +62,28 @@ def test_once_puts_the_dictionary_hint_into_its_reason(tmp_path, capfd):
     assert rec["pose"] is None and rec["reason"].startswith("no map markers in view"), rec["reason"]
     assert "DICT_6X6_250" in rec["reason"] and "--dictionary DICT_6X6_250" in rec["reason"], rec["reason"]
     assert main(["vision", "--once", str(frame), "--map", str(path), "--dictionary", "DICT_6X6_250"]) == 0
+
+
+# ---------------------------------------------------------------------------------- the frame's time
+def rendered_frame():
+    from sitl.camera import SyntheticCamera
+
+    return SyntheticCamera(load_map("cmit"), clover_camera(320, 240)).render([4.5, 4.0, -1.5], np.eye(3))
+
+
+def test_estimate_refuses_a_time_that_is_not_a_finite_number_of_seconds():
+    img = rendered_frame()
+    est = PoseEstimator(load_map("cmit"), clover_camera(320, 240))
+    for bad in (math.nan, math.inf, -math.inf, np.float64("nan")):
+        with pytest.raises(ValueError, match=r"t_s must be .*seconds, a finite float; got") as exc:
+            est.estimate(img, bad)
+        assert "\n" not in str(exc.value)
+    for bad in ("0", None, b"0", [0.0], True):
+        with pytest.raises(TypeError, match=r"t_s must be .*seconds, a finite float; got") as exc:
+            est.estimate(img, bad)
+        assert type(bad).__name__ in str(exc.value)
+    assert est.stats.frames == 0 and est.last is None  # nothing counted, no pose stamped NaN kept
+    # numbers of any numeric type are seconds
+    for good in (0, 1.5, np.float32(2.0), np.int64(3)):
+        pose = est.estimate(img, good)
+        assert pose is not None and isinstance(pose.t_s, float) and pose.t_s == float(good)

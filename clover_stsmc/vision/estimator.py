@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
+import numbers
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -314,6 +315,14 @@ class PoseEstimator:
 
         ``tilt_rad``: (roll, pitch) of the body in NED at t_s (from PX4), for known tilt.
         """
+        # The stamp orders poses, seeds the track and gates jumps: a NaN would be carried into every
+        # pose after it (each comparison with it false), a string fail deep inside with no name.
+        if isinstance(t_s, bool) or not isinstance(t_s, numbers.Real):
+            raise TypeError(f"t_s must be the frame's capture time in seconds, a finite float; got "
+                            f"{type(t_s).__name__} {t_s!r}")
+        t_s = float(t_s)
+        if not math.isfinite(t_s):
+            raise ValueError(f"t_s must be the frame's capture time in seconds, a finite float; got {t_s!r}")
         gray = to_gray8(image)
         self.cam.check_size(gray.shape[1], gray.shape[0])
         self.stats.frames += 1
