@@ -729,7 +729,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.log_level not in LEVELS:
         parser.error(f"$CLOVER_STSMC_LOG_LEVEL: expected one of {', '.join(LEVELS)}, got {args.log_level!r}")
-    setup_logging(args.log_level)
+    # -v is for what the node and the simulator say. The root logger stays at info so libraries'
+    # debug stays quiet: numba's compiler alone wrote every bytecode it read (143,499 lines in
+    # a dry run's first compile), and numba stays at WARNING whatever the level.
+    setup_logging("info" if args.log_level == "debug" else args.log_level)
+    for name in ("clover_stsmc", "sitl"):
+        logging.getLogger(name).setLevel(logging.DEBUG if args.log_level == "debug" else logging.NOTSET)
+    logging.getLogger("numba").setLevel(logging.WARNING)
     try:
         return int(args.func(args) or 0)
     except UserError as exc:
