@@ -25,10 +25,20 @@ from .params import default_params, inner_loop_gains, pid_gains
 from .physics import VehicleBatch
 
 SUPPORTED = ("OFFBOARD", "POSCTL", "AUTO.LOITER", "AUTO.LAND", "AUTO.TAKEOFF")
+# What each mode needs of the estimator (PX4 v1.15, commander/ModeUtil/mode_requirements.cpp, rotary
+# wing): "local" a local position (the relaxed one for LAND and POSCTL: the same here), "global" a
+# global one too. Altitude goes with the local position here. OFFBOARD needs an attitude only.
+MODE_NEEDS = {"AUTO.LAND": ("local",), "POSCTL": ("local",), "AUTO.TAKEOFF": ("local",),
+              "AUTO.LOITER": ("local", "global"), "OFFBOARD": ()}
+# Modes the pilot can arm in: PX4 returns to the last of them the user chose after a disarm
+# (commander's UserModeIntention::onDisarm), e.g. OFFBOARD after an AUTO.LAND that the node asked for.
+ARMABLE = ("OFFBOARD", "POSCTL", "AUTO.LOITER", "AUTO.TAKEOFF")
+DESCEND_ACCEL_MPS2 = 0.3  # PX4's Descend without a vertical velocity (FlightTaskDescend): a crash landing
 
 _M = mavutil.mavlink
-ACCEPTED, TEMPORARILY_REJECTED, UNSUPPORTED, FAILED = (
-    _M.MAV_RESULT_ACCEPTED, _M.MAV_RESULT_TEMPORARILY_REJECTED, _M.MAV_RESULT_UNSUPPORTED, _M.MAV_RESULT_FAILED)
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = (
+    _M.MAV_RESULT_ACCEPTED, _M.MAV_RESULT_TEMPORARILY_REJECTED, _M.MAV_RESULT_DENIED, _M.MAV_RESULT_UNSUPPORTED,
+    _M.MAV_RESULT_FAILED)
 ON_GROUND, IN_AIR, TAKEOFF, LANDING = (_M.MAV_LANDED_STATE_ON_GROUND, _M.MAV_LANDED_STATE_IN_AIR,
                                        _M.MAV_LANDED_STATE_TAKEOFF, _M.MAV_LANDED_STATE_LANDING)
 CRITICAL, ERROR, WARNING, INFO = (_M.MAV_SEVERITY_CRITICAL, _M.MAV_SEVERITY_ERROR, _M.MAV_SEVERITY_WARNING,
@@ -94,6 +104,10 @@ class Autopilot:
         # velocity) error NED of the estimate it publishes (mavlink_server sets it from its
         # estimator); None: the truth.
         self.estimate_error = None
+        # What EKF2 has (sitl/ekf.py Aiding; the server sets it): None, always a position.
+        self.ekf = None
+        self.mode_after_disarm = "AUTO.LOITER"
+        self.descending = False  # in AUTO.LAND without a position: PX4's Descend, reported as LAND
         self.apply_params()
 
     # ----------------------------------------------------------------- parameters
@@ -129,6 +143,8 @@ class Autopilot:
 
     def pilot_mode(self, t: float, mode: str):
         """The pilot flips the RC mode switch: PX4 leaves OFFBOARD at once and holds in that mode."""
+        if mode in ARMABLE:
+            self.mode_after_disarm = mode
         self._set_mode(mode, f"RC: pilot selected {mode}")
 
     def reset_after_reboot(self, t: float):
@@ -138,6 +154,8 @@ class Autopilot:
         self.v.thrust_sp[0] = 0.0
         self.failsafe = False
         self.mode = "AUTO.LOITER"
+        self.mode_after_disarm = "AUTO.LOITER"
+        self.descending = False
         self._armed_at = None
         self._took_off = False
         self._sp_last = -math.inf
@@ -189,6 +207,7 @@ class Autopilot:
     def _set_mode(self, name: str, reason: str | None = None):
         if name != self.mode:
             self.mode = name
+            self.descending = False
             if name in ("AUTO.LOITER", "POSCTL", "AUTO.LAND", "AUTO.TAKEOFF"):
                 self._hold_here()
             if name == "AUTO.LAND":
@@ -263,9 +282,28 @@ class Autopilot:
         if name == "AUTO.TAKEOFF" and not self.armed:
             self.say(CRITICAL, "Takeoff denied: disarmed")
             return TEMPORARILY_REJECTED
+        missing = self.missing_for(name)
+        if missing:
+            # PX4's commander: "Switching to <mode> is currently not possible" and a DENIED ack; QGC
+            # shows "No valid local position".
+            self.say(CRITICAL, f"No valid {missing} position: {name} denied")
+            return DENIED
         self.failsafe = False
+        if name in ARMABLE:
+            self.mode_after_disarm = name
         self._set_mode(name)
         return ACCEPTED
+
+    def missing_for(self, name: str) -> str | None:
+        """The estimate `name` needs and PX4 does not have ("local", "global"), or None."""
+        if self.ekf is None:
+            return None
+        for need in MODE_NEEDS.get(name, ()):
+            if need == "local" and not self.ekf.has_local_position:
+                return "local"
+            if need == "global" and not self.ekf.has_global_position:
+                return "global"
+        return None
 
     # ----------------------------------------------------------------- the loop
     def tick(self, t: float):
@@ -297,6 +335,9 @@ class Autopilot:
                 acc = np.where(np.isnan(p.acc), 0.0, p.acc)
                 self._fly_to(pos, vel, acc, p.yaw if _given(p.yaw) else self.yaw, t)
                 return
+        if self.mode == "AUTO.LAND" and self.descending:
+            self._descend()
+            return
         if self.mode == "AUTO.LAND":
             # Descend at MPC_LAND_SPEED; the setpoint runs a little below the floor so touchdown is firm.
             speed = self.params["MPC_LAND_SPEED"][0]
@@ -329,6 +370,15 @@ class Autopilot:
         if self.mode == "AUTO.LAND" and self.landed():
             self.v.thrust_sp[0] = self.params["MPC_THR_MIN"][0]
 
+    def _descend(self):
+        """PX4's Descend failsafe without a position: level, heading held, a constant acceleration down."""
+        from clover_stsmc.geometry import euler_to_quat
+        self.v.use_rates[0] = 0.0
+        self.v.q_sp[0] = euler_to_quat(0.0, 0.0, self._hold_yaw)
+        hover = self.params["MPC_THR_HOVER"][0]
+        self.v.thrust_sp[0] = self.params["MPC_THR_MIN"][0] if self.landed() else \
+            hover * (1.0 - DESCEND_ACCEL_MPS2 / 9.80665)
+
     def _update_landed(self, t: float):
         grounded = on_ground(self.v.state, 0) and abs(self.v.vel_ned_mps[0, 2]) < 0.05
         if not grounded:
@@ -358,7 +408,7 @@ class Autopilot:
         if self._took_off and on_ground_for > self.params["COM_DISARM_LAND"][0]:
             self.disarm(t, reason="auto disarm on land")
             if self.mode == "AUTO.LAND":
-                self._set_mode("AUTO.LOITER")
+                self._set_mode(self.mode_after_disarm)
         elif not self._took_off and t - self._armed_at > self.params["COM_DISARM_PRFLT"][0]:
             self.disarm(t, reason="auto preflight disarming")
 
@@ -368,9 +418,13 @@ class Autopilot:
         self.say(CRITICAL, "Failsafe: offboard signal lost")
         if act in (6, 7):  # terminate, disarm
             self.disarm(t, force=True, reason="failsafe")
-        elif act == 5:
+        elif act == 5 and not self.missing_for("AUTO.LOITER"):
             self._set_mode("AUTO.LOITER", "Failsafe activated: Hold")
         else:
             # Position/Altitude/Manual need RC and Return needs a home we do not model:
             # without RC, PX4 ends in Land.
-            self._set_mode("AUTO.LAND", "Failsafe activated: Land")
+            if self.missing_for("AUTO.LAND"):
+                self._set_mode("AUTO.LAND", "Failsafe activated: Descend")
+                self.descending = True
+            else:
+                self._set_mode("AUTO.LAND", "Failsafe activated: Land")

@@ -40,6 +40,10 @@ class CameraConfig:
     ghost_ids: tuple = ()  # ids not in the map, printed beside real markers
     width: int = 320
     height: int = 240
+    # The camera this far above where the vehicle's own would be: a vehicle standing on a take-off
+    # pad over the map, so markers are in view before take-off. 0: a Clover on its legs, whose
+    # camera a few cm above the floor sees no whole marker.
+    raised_m: float = 0.0
 
 
 @njit
@@ -299,7 +303,9 @@ class SyntheticCamera:
             if self._worker is None:
                 from concurrent.futures import ThreadPoolExecutor
                 self._worker = ThreadPoolExecutor(1, thread_name_prefix="camera")
-            frame = self._worker.submit(self.render, np.array(pos_ned_m, dtype=float),
+            pos = np.array(pos_ned_m, dtype=float)
+            pos[2] -= self.cfg.raised_m
+            frame = self._worker.submit(self.render, pos,
                                         np.array(R_ned_body, dtype=float), self.cfg)
             self._last_frame = frame
             self.queue.append((t_s + delay, t_s, frame))

@@ -153,6 +153,10 @@ class SitlServer:
             from .estimator import Estimator
             self.estimator = Estimator(estimator, self.v.dt_s, seed)
             self.ap.estimate_error = self.estimator.slow_errors
+        # What EKF2 has: aided or dead-reckoning, its local frame's origin, ESTIMATOR_STATUS's flags.
+        from .ekf import Aiding
+        self.ekf = Aiding(estimator.model if estimator is not None else "truth", tuple(self.v.pos_ned_m[0]), seed)
+        self.ap.ekf = self.ekf
         self.boot_wall = time.monotonic()
         self.t_s = 0.0
         self.received = 0
@@ -302,8 +306,11 @@ class SitlServer:
                 self.ap.set_param(pid, value)
                 self.send_param(pid, list(self.ap.params).index(pid))
         elif kind == "VISION_POSITION_ESTIMATE":
+            before = self.vision.count
             self.vision.receive(self.boot_s, msg, lambda s: self._truth_at(s + self.boot_t0),
                                 self.ap.params["EKF2_EV_DELAY"][0] * 1e-3)
+            if self.vision.count > before:
+                self.ekf.on_vision(self.t_s)
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.send(M.MAVLink_timesync_message(int(self.boot_s * 1e9), msg.ts1))
 
@@ -392,6 +399,7 @@ class SitlServer:
             msg = M.MAVLink_attitude_quaternion_message(ms, *q, *rates, [0.0, 0.0, 0.0, 0.0])
         elif name == "LOCAL_POSITION_NED":
             pos, vel = (v.pos_ned_m[0], v.vel_ned_mps[0]) if self.estimator is None else self.estimator.output()
+            pos, vel = self.ekf.publish(pos, vel)
             pos = pos + (self.rng.normal(0, self.pos_noise, 3) if self.pos_noise > 0 else 0.0)
             msg = M.MAVLink_local_position_ned_message(ms, *pos, *vel)
         elif name == "HIGHRES_IMU":
@@ -434,8 +442,8 @@ class SitlServer:
             height_cm = int(round(max(0.0, -float(v.pos_ned_m[0, 2])) / tilt_cos * 100))
             msg = M.MAVLink_distance_sensor_message(ms, 0, 400, min(height_cm, 400), 0, 0, 25, 0)
         elif name == "ESTIMATOR_STATUS":
-            # attitude, horizontal and vertical velocity, relative horizontal and vertical position
-            msg = M.MAVLink_estimator_status_message(int(self.boot_s * 1e6), 1 | 2 | 4 | 8 | 32, 0.1, 0.1, 0.1, 0.0,
+            # What EKF2 has (sitl/ekf.py): aided, or dead-reckoning with 0xc1 as a real EKF2 says it.
+            msg = M.MAVLink_estimator_status_message(int(self.boot_s * 1e6), self.ekf.flags(), 0.1, 0.1, 0.1, 0.0,
                                                      0.0, 0.0, 0.05, 0.05)
         elif name == "AUTOPILOT_VERSION":
             msg = M.MAVLink_autopilot_version_message(CAPABILITIES, (1 << 24) | (15 << 16) | (4 << 8) | 255, 0, 0,
@@ -458,7 +466,9 @@ class SitlServer:
             rec = {"t_s": round(self.t_s, 6), "pos_ned_m": self.v.pos_ned_m[0].tolist(),
                    "vel_ned_mps": self.v.vel_ned_mps[0].tolist(), "q": self.v.quat[0].tolist(),
                    "armed": self.ap.armed, "mode": self.ap.mode, "landed_state": self.ap.landed_state,
-                   "wind_ned_mps": self.v.disturbances.wind[0].tolist()}
+                   "wind_ned_mps": self.v.disturbances.wind[0].tolist(),
+                   # PX4's local origin in this frame: a client's position in PX4's frame is pos - origin
+                   "px4_origin_ned_m": self.ekf.origin_ned_m.tolist()}
             try:
                 self.sock.sendto(json.dumps(rec).encode(), self.truth)
             except OSError:
@@ -479,6 +489,7 @@ class SitlServer:
         self._truth_hist.append((self.t_s, self.v.pos_ned_m[0].copy()))
         if self.estimator is not None:
             self.estimator.step(self.t_s, self.v.pos_ned_m[0], self.v.vel_ned_mps[0])
+        self.ekf.step(self.t_s, self.v.dt_s)
         if self.camera is not None:
             self.camera.step(self.t_s, self.v.pos_ned_m[0], quat_to_rotmat(self.v.quat[0]))
         if self.ap.armed:

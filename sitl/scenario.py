@@ -108,6 +108,7 @@ def load_scenario(path: str | Path | None) -> Scenario:
         ghost_ids=ids("ghost_ids"),
         width=cf.number("width", dc.width, 16, 4096, integer=True),
         height=cf.number("height", dc.height, 16, 4096, integer=True),
+        raised_m=cf.number("raised_m", dc.raised_m, 0, 5),
     )
     map_path = cf.text("map", None)
     cam_info = cf.text("camera_info", None)

@@ -2,6 +2,10 @@
 
     WAIT_LINK -> PREFLIGHT -> PREROLL -> OFFBOARD -> ARMING -> TAKEOFF -> FLY -> LANDING -> LANDED_WAIT -> DONE
 
+and, when PX4 refuses to land (no position of its own) or the node's estimate is garbage,
+HANDOVER/LANDING -> DESCEND: PX4's own Descend failsafe flown from outside (level, heading held,
+thrust under the hover estimate) until PX4's land detector says landed, then disarm.
+
 Every transition is logged with its reason. The loop: pose in -> HOSMO ->
 controller -> decoupling -> SET_ATTITUDE_TARGET out. Whatever happens, the
 node never just stops streaming while it owns the vehicle in the air: it
@@ -34,10 +38,12 @@ from .mission import FlightPlan, Mission, plan
 WAIT_LINK, PREFLIGHT, PREROLL, OFFBOARD, ARMING = "WAIT_LINK", "PREFLIGHT", "PREROLL", "OFFBOARD", "ARMING"
 TAKEOFF, FLY, LANDING, LANDED_WAIT, DONE = "TAKEOFF", "FLY", "LANDING", "LANDED_WAIT", "DONE"
 HANDOVER, FAILED, PILOT, LINK_LOST = "HANDOVER", "FAILED", "PILOT", "LINK_LOST"
-TERMINAL = (DONE, FAILED, PILOT, LINK_LOST)
+DESCEND, DESCENDED = "DESCEND", "DESCENDED"
+TERMINAL = (DONE, FAILED, PILOT, LINK_LOST, DESCENDED)
 OWNING = (TAKEOFF, FLY)  # we fly it; LANDING/HANDOVER stream until PX4 confirms
 
 EXIT_OK, EXIT_FAILED, EXIT_PILOT, EXIT_LINK, EXIT_INTERRUPTED = 0, 1, 3, 4, 130
+EXIT_DESCENDED = 5  # landed by the node's own descent: PX4 refused its landing, or the estimate was garbage
 LANDED_ON_GROUND = 1
 THRUST_RAMP_S = FC.THRUST_RAMP_S
 MODE_CONFIRM_S = 3.0
@@ -59,6 +65,21 @@ MAX_BACKOFFS, BACK_OFF_PROGRESS = 3, 0.8
 # (fault matrix gust row: 15 cm off 3 s later instead of 8). A limit cycle of the field's size
 # (+-25 deg at 0.8 Hz) moves the vehicle +-0.18 m.
 OSC_RECOVERING_M = 0.5
+# PX4's Descend (FlightTaskDescend): with a vertical velocity, down at MPC_LAND_SPEED; without one,
+# a constant 0.3 m/s^2 down (level, heading held). The node does the same when PX4 refuses AUTO.LAND.
+DESCEND_ACCEL_MPS2, DESCEND_SPEED_MPS, DESCEND_VEL_GAIN = 0.3, 0.7, 1.5
+DESCEND_ACCEL_LIMITS_MPS2 = (-2.0, 1.0)  # up, down: the velocity loop's authority either way
+HANDOVER_CONFIRM_S = 1.0  # a mode request PX4 neither confirms nor refuses in this long is refused
+DISARM_RETRY_S = 0.5
+TOUCHDOWN_RANGE_M = 0.05  # the rangefinder this close to its minimum: on the ground
+# An observer state beyond these is not the vehicle's: it stops the law at once (a non-finite
+# value is not the only garbage). A Clover flies indoors at a few m/s; PX4 caps 12 m/s horizontally.
+DIVERGED_DISTANCE_M = 100.0
+DIVERGED_SPEED_XY_MPS, DIVERGED_SPEED_Z_MPS = 15.0, 8.0
+# How long the pre-flight waits for EKF2 to have a position before it refuses; and how long an
+# OFFBOARD left over from the last flight is watched for another writer's setpoints.
+PX4_POSITION_WAIT_S = 10.0
+LEFTOVER_PROBE_S = 1.0
 
 log = logging.getLogger(__name__)
 _ONE = np.ones(1, dtype=bool)  # "valid" for the one vehicle's pose (read-only use)
@@ -105,6 +126,10 @@ class FlightResult:
     # oscillation.summary over FLY (tilt_sp_p95_deg, u_tv_per_s, peak_hz, peak_ratio) and the
     # failsafe's back-offs; see OSC_SUMMARY_SKIP_S
     oscillation: dict = field(default_factory=dict)
+    # With the camera after a take-off on PX4's position: the map frame's alignment at the camera's
+    # first pose, {"t_s", "offset_ned_m" (map minus the node's frame), "residual_m" (median |camera -
+    # PX4| over the next half second), "height_m"}; None when the camera gave the first pose.
+    switch: dict | None = None
 
 
 class Node:
@@ -151,6 +176,19 @@ class Node:
         self.osc_series: list[tuple[float, float, float, float]] = []
         self.backoffs = 0
         self._rms_backed_off = math.inf  # the band RMS when the gains were last backed off
+        # The law stopped (a garbage estimate, an internal error): hand-overs stream the descent's
+        # level setpoint, never the law's.
+        self.law_stopped = False
+        self.descend_why = ""
+        self.descend_yaw = 0.0
+        self._disarm_asked_t = -math.inf
+        self._touchdown_t = None
+        self.paused_s = 0.0  # time the plan stood still at the take-off height, waiting for the map
+        self._leftover_probe_t = None  # when the watch of a leftover OFFBOARD began
+        self._leftover_ok = False
+        self._switch_said = False
+        self._switch_height_m = None
+        self.ground_range_m = math.nan  # the rangefinder on the ground at arming: touchdown's reading
 
     # ------------------------------------------------------------------ bookkeeping
     def goto(self, now: float, state: str, reason: str, exit_code: int | None = None):
@@ -209,9 +247,17 @@ class Node:
                               self.transitions,
                               float(np.sqrt(np.mean(np.square(self.errors_m)))) if self.errors_m else None,
                               float(np.max(self.errors_m)) if self.errors_m else None,
-                              oscillation=self.oscillation_summary())
+                              oscillation=self.oscillation_summary(), switch=self.switch_summary())
         self.log.write_summary(result)
         return result
+
+    def switch_summary(self) -> dict | None:
+        sw = getattr(self.pose, "switch", None)
+        if sw is None:
+            return None
+        res = getattr(self.pose, "switch_residuals_m", [])
+        return {"t_s": float(sw[0]), "offset_ned_m": [float(v) for v in sw[1]],
+                "residual_m": float(np.median(res)) if res else None, "height_m": self._switch_height_m}
 
     def oscillation_summary(self) -> dict:
         """The FLY rows' oscillation figures (oscillation.summary), past OSC_SUMMARY_SKIP_S when the
@@ -327,10 +373,28 @@ class Node:
         for p in ("MPC_THR_HOVER", "MPC_TILTMAX_AIR"):
             self.link.request_param(p)
 
+    def px4_position_refusal(self) -> str | None:
+        """The pre-flight's line when the pose the node would take off on is a position PX4 does not
+        have (EKF2's flags), or None."""
+        why = self.link.px4_position_problem()
+        if why is None:
+            return None
+        if self.pose.name == "aruco" and not getattr(self.pose, "vision_seen", False):
+            return (f"no marker in view and PX4 has no position of its own ({why}): put the vehicle where the "
+                    f"camera sees the map (a take-off pad), or give PX4 a position of its own "
+                    f"(a Clover's optical flow and rangefinder: EKF2_OF_CTRL 1, EKF2_RNG_CTRL 1)")
+        if self.pose.name == "mavlink":
+            return (f"PX4 has no position ({why}): check EKF2's aiding (vision, optical flow, GPS) with "
+                    f"clover-stsmc selfcheck")
+        return None
+
     def preflight_problems(self, now: float) -> list[str]:
         tel, nc = self.link.tel, self.cfg.node
         problems = []
-        if self.pose_age(now) > nc.pose_coast_s:
+        refusal = self.px4_position_refusal()
+        if refusal is not None:
+            problems.append(refusal)
+        elif self.pose_age(now) > nc.pose_coast_s:
             problems.append(f"no fresh pose from '{self.pose.name}'"
                             + ("" if math.isinf(self.pose_age(now)) else f" (last {self.pose_age(now):.2f} s ago)"))
         if now - tel.attitude_t > 1.0:
@@ -346,25 +410,43 @@ class Node:
         return problems
 
     def _another_writer(self, now: float) -> bool:
-        """PX4 in OFFBOARD before we asked for it: another offboard source streams setpoints (a second
-        node, MAVROS's setpoint topics). Arming would put two writers on one vehicle: refuse."""
+        """PX4 in OFFBOARD before we asked for it: another offboard source may stream setpoints (a
+        second node, MAVROS's setpoint topics), and arming would put two writers on one vehicle. Or
+        nobody does: PX4 v1.15 goes back to the last mode it could arm in (OFFBOARD) by itself
+        after an AUTO.LAND disarm (commander's UserModeIntention::onDisarm), so the last flight
+        left it there. Tell them apart by streaming our own idle setpoint for LEFTOVER_PROBE_S and
+        watching what PX4 echoes (ATTITUDE_TARGET): only ours, it is a leftover; any other, a
+        writer. True when it refused (the state changed)."""
         tel = self.link.tel
-        if tel.mode != "OFFBOARD":
+        if tel.mode != "OFFBOARD" or self._leftover_ok:
+            self._leftover_probe_t = None
             return False
         echo = tel.setpoint_echo
         ours = self.last_sp is not None and echo is not None and abs(echo[2] - self.last_sp[1]) < 0.01 and \
             abs(float(np.dot(echo[1], self.last_sp[0]))) > 0.9999
+        foreign = echo is not None and not ours and self._leftover_probe_t is not None and \
+            echo[0] > self._leftover_probe_t + 0.3  # an echo PX4 sent after it had ours to echo
+        if not tel.armed and not foreign:
+            if self._leftover_probe_t is None:
+                self._leftover_probe_t = now
+                self.home_yaw = tel.yaw_rad
+            self._idle_setpoint(now)
+            if now - self._leftover_probe_t < LEFTOVER_PROBE_S:
+                return False  # still watching; the state's own checks wait meanwhile
+            if ours:
+                self._leftover_ok = True
+                log.info("PX4 is in OFFBOARD from the last flight and no other source streams setpoints; flying")
+                self.row["event"] = "OFFBOARD left over from the last flight: no other writer"
+                return False
         seen = f" (PX4 echoes a setpoint at thrust {echo[2]:.2f}, not ours)" if echo and now - echo[0] < 1.0 and \
             not ours else ""
-        # Also what a writer that stopped leaves behind (PX4 stays in OFFBOARD while disarmed): the
-        # vehicle is someone else's until a person takes it out of OFFBOARD.
         self.goto(now, FAILED, f"PX4 is in OFFBOARD before we asked: another offboard source has it{seen}; stop it "
                                f"(a second node, MAVROS setpoints) and switch PX4 out of OFFBOARD, then fly. Not arming",
                   EXIT_FAILED)
         return True
 
     def _s_preflight(self, now: float):
-        if self._another_writer(now):
+        if self._another_writer(now) or self._leftover_probe_t is not None:
             return
         tel, nc = self.link.tel, self.cfg.node
         have_params = "MPC_THR_HOVER" in tel.params
@@ -372,9 +454,13 @@ class Node:
             self._ask_params(now)
         problems = self.preflight_problems(now)
         waiting_params = not have_params and self.in_state_for(now) < 3.0
+        refusal = self.px4_position_refusal()
         if not problems and not waiting_params:
             self._setup_flight(now)
             self.goto(now, PREROLL, "pre-flight checks passed; streaming setpoints")
+        elif refusal is not None and self.in_state_for(now) > min(PX4_POSITION_WAIT_S, nc.preflight_timeout_s):
+            # EKF2 got this long to find its aiding; one line that says what to do, nothing armed.
+            self.goto(now, FAILED, f"pre-flight: {refusal}. Not arming", EXIT_FAILED)
         elif now - self.t0 > nc.preflight_timeout_s:
             self.goto(now, FAILED, "pre-flight checks failed: " + "; ".join(problems or ["parameters"]), EXIT_FAILED)
 
@@ -399,7 +485,7 @@ class Node:
         self._send(now, q, 0.0)
 
     def _s_preroll(self, now: float):
-        if self._another_writer(now):
+        if self._another_writer(now) or self._leftover_probe_t is not None:
             return
         self._idle_setpoint(now)
         if self.in_state_for(now) >= self.cfg.node.preroll_s:
@@ -426,6 +512,11 @@ class Node:
         res = self.link.result(M.MAV_CMD_COMPONENT_ARM_DISARM)
         if self.link.tel.armed:
             self.t_armed = now
+            # The take-off point is where the vehicle is now, not where it was at the pre-flight
+            # (PX4's estimate moves 0.3-0.5 m in those seconds); it follows the pose until lift-off.
+            self._anchor_take_off(reset_observer=True)
+            tel = self.link.tel
+            self.ground_range_m = tel.range_m if now - tel.range_t < 1.0 else math.nan
             self.goto(now, TAKEOFF, f"armed{self._tries_said()}; taking off to {self.mission.altitude_m:g} m")
             self._control(now)
             return
@@ -480,10 +571,51 @@ class Node:
         return True
 
     def _flight_time(self, now: float) -> float:
-        return max(0.0, now - self.t_armed - THRUST_RAMP_S)
+        return max(0.0, now - self.t_armed - THRUST_RAMP_S - self.paused_s)
+
+    def _anchor_take_off(self, reset_observer: bool = False):
+        home = self.core.anchor_meas_m[0].copy()
+        if self.plan is None or not np.array_equal(home, self.plan.home_ned_m):
+            self.plan = plan(self.mission, home, self._map_offset())
+        if reset_observer:
+            FC.take_off_from(self.core, self.ctrl)
+
+    def _map_offset(self):
+        """The map frame minus the node's (NED m), once the camera has aligned them; None before."""
+        d = getattr(self.pose, "map_offset_ned_m", None)
+        return None if d is None or getattr(self.pose, "switch", None) is None else d
+
+    def _waiting_for_map(self) -> bool:
+        """With the camera, the trajectory starts on the camera: a take-off on PX4's position holds
+        at the take-off height until the map is in view (the pose's stand-in times out otherwise)."""
+        return self.pose.name == "aruco" and not getattr(self.pose, "vision_seen", True)
+
+    def _note_switch(self, now: float):
+        sw = getattr(self.pose, "switch", None)
+        if sw is None or self._switch_said:
+            return
+        self._switch_said = True
+        d = sw[1]
+        self._switch_height_m = self.mission_height(now)
+        said = (f"camera took over from PX4's position at {self._switch_height_m:.2f} m: map frame offset "
+                f"({d[0]:.3f}, {d[1]:.3f}, {d[2]:.3f}) m NED, |{float(np.linalg.norm(d)):.3f}| m")
+        log.info("%s", said)
+        self.row["event"] = said
+        if self.mission.trajectory == "waypoints":  # waypoints are in the map frame: into ours
+            self.plan = plan(self.mission, self.plan.home_ned_m, d)
+
+    def mission_height(self, now: float) -> float:
+        return float(self.plan.home_ned_m[2] - self.core.anchor_meas_m[0, 2]) if self.plan is not None else math.nan
 
     def _s_takeoff(self, now: float):
         if not self._owning_checks(now):
+            return
+        if self._flight_time(now) <= 0.0 and self.link.tel.landed_state in (0, LANDED_ON_GROUND):
+            self._anchor_take_off()  # still on the ground: the take-off point is the latest pose
+        self._note_switch(now)
+        if self._flight_time(now) >= self.plan.takeoff_s and self._waiting_for_map():
+            self.paused_s += self.stats.period_s
+            self._control(now, hold=True)
             return
         self._control(now)
         if self._flight_time(now) >= self.plan.takeoff_s:
@@ -492,6 +624,7 @@ class Node:
     def _s_fly(self, now: float):
         if not self._owning_checks(now):
             return
+        self._note_switch(now)
         self._control(now)
         if self._watch_oscillation(now):
             return
@@ -576,9 +709,102 @@ class Node:
             self.goto(now, PILOT, f"PX4 went to {tel.mode} instead of {self.handover_mode}; stopped streaming",
                       EXIT_PILOT)
             return
-        self._control(now, hold=True)  # keep the stream until PX4 confirms
-        if now - self.handover_asked_t > 1.0:
-            self._request_handover(now)
+        # keep the stream until PX4 confirms: the law's hold, or the descent's level setpoint once
+        # the law has stopped
+        if self.law_stopped:
+            self._descent_setpoint(now)
+        else:
+            self._control(now, hold=True)
+        M = _mav()
+        res = self.link.result(M.MAV_CMD_DO_SET_MODE)
+        refused = res is not None and res not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS)
+        # PX4 answers a mode request at once and shows the mode in its next heartbeat (1 Hz): no
+        # answer in HANDOVER_CONFIRM_S is a refusal, an acceptance gets MODE_CONFIRM_S to show.
+        ignored = self.in_state_for(now) > (MODE_CONFIRM_S if res == M.MAV_RESULT_ACCEPTED else HANDOVER_CONFIRM_S)
+        if refused or ignored:
+            what = (f"PX4 refused {self.handover_mode} ({self.link.describe_result(M.MAV_CMD_DO_SET_MODE)})"
+                    if refused else f"PX4 did not take {self.handover_mode} in {self.in_state_for(now):.1f} s")
+            if self.handover_mode != "AUTO.LAND":
+                # PX4's hold needs a global position too: indoors, without an EKF origin, it refuses it
+                self.handover_mode = "AUTO.LAND"
+                self.exit_code = EXIT_FAILED
+                self._request_handover(now)
+                self.goto(now, HANDOVER, f"{what}; handing over to AUTO.LAND")
+                return
+            self._start_descent(now, what)
+            return
+
+    # ------------------------------------------------------------------ the blind descent
+    def _start_descent(self, now: float, why: str):
+        tel = self.link.tel
+        self.descend_why = why
+        self.descend_yaw = tel.yaw_rad if now - tel.attitude_t <= 1.0 else self.home_yaw
+        self.law_stopped = True
+        self._touchdown_t = None
+        self.goto(now, DESCEND, f"{why}; descending blind as PX4's Descend does (level, heading held, thrust under "
+                                f"the hover estimate) until PX4 says landed", EXIT_DESCENDED)
+        log.warning("%s", self.reason)
+        self._descent_setpoint(now)
+
+    def _descent_hover(self) -> float:
+        h = float(self.core.hover_thrust[0]) if self.core is not None else math.nan
+        return h if math.isfinite(h) and HTE.HOVER_MIN <= h <= HTE.HOVER_MAX else float(self.hover_thrust)
+
+    def _touched_down(self, now: float) -> bool:
+        tel = self.link.tel
+        if tel.landed_state == LANDED_ON_GROUND:
+            return True
+        ground = self.ground_range_m
+        return now - tel.range_t < 0.5 and math.isfinite(ground) and tel.range_m <= ground + TOUCHDOWN_RANGE_M
+
+    def _descent_setpoint(self, now: float):
+        """Level, heading held, thrust under the hover estimate: down at PX4's land speed on PX4's
+        vertical velocity when EKF2 has one, else at a constant 0.3 m/s^2 (PX4's own Descend)."""
+        from .link import EKF_CONST_POS, EKF_VEL_VERT
+
+        tel = self.link.tel
+        hover = self._descent_hover()
+        flags = tel.estimator_flags or 0
+        vz = tel.local_vel_ned_mps[2]
+        vel_ok = bool(flags & EKF_VEL_VERT) and not flags & EKF_CONST_POS and now - tel.local_pos_t < 0.3 and \
+            math.isfinite(vz) and abs(vz) < 20.0
+        if vel_ok:
+            lo, hi = DESCEND_ACCEL_LIMITS_MPS2
+            a_down = min(hi, max(lo, DESCEND_VEL_GAIN * (DESCEND_SPEED_MPS - vz)))
+        else:
+            a_down = DESCEND_ACCEL_MPS2
+        thrust = min(1.0, max(0.0, hover * (1.0 - a_down / 9.80665)))
+        if self.state == DESCEND and self._touched_down(now):
+            thrust = 0.0
+        self._send(now, euler_to_quat(0.0, 0.0, self.descend_yaw if self.state == DESCEND else self.home_yaw), thrust)
+        r = self.row
+        r["roll_sp_rad"], r["pitch_sp_rad"] = 0.0, 0.0
+        r["yaw_sp_rad"], r["thrust_sp"] = self.descend_yaw, thrust
+
+    def _s_descend(self, now: float):
+        tel = self.link.tel
+        if tel.mode == "AUTO.LAND" and tel.armed:  # its answer was late, not a refusal: PX4 lands
+            self.goto(now, LANDED_WAIT, "PX4 in AUTO.LAND after all; stopped streaming", EXIT_FAILED)
+            return
+        if not tel.armed:
+            self.goto(now, DESCENDED, f"landed and disarmed after a blind descent ({self.descend_why})",
+                      EXIT_DESCENDED)
+            return
+        if tel.mode != "OFFBOARD":
+            self.goto(now, PILOT, f"PX4 went to {tel.mode} during the blind descent; stopped streaming", EXIT_PILOT)
+            return
+        self._descent_setpoint(now)
+        if not self._touched_down(now):
+            self._touchdown_t = None
+            return
+        if self._touchdown_t is None:
+            self._touchdown_t = now
+            self.row["event"] = "blind descent: touchdown; disarming"
+        if now - self._disarm_asked_t >= DISARM_RETRY_S:
+            self._disarm_asked_t = now
+            # PX4 disarms on the ground when asked; forced once it has been down a second and still
+            # refuses (its land detector lagging the contact)
+            self.link.arm(now, False, force=now - self._touchdown_t > 1.0)
 
     def _s_landed_wait(self, now: float):
         tel = self.link.tel
@@ -631,15 +857,28 @@ class Node:
         est, thrust = out.estimate, float(out.thrust[0])
         if not out.finite[0]:
             # PX4 would drop it and fail over to its offboard-loss action a second later; hand
-            # over now instead (the caller's handler streams a level hover into AUTO.LAND).
+            # over now instead (the caller's handler streams a level descent into AUTO.LAND).
             raise FloatingPointError(f"the controller gave a non-finite setpoint (thrust {thrust}, estimate "
                                      f"{np.round(est.pos_m[0], 3).tolist()} m)")
+        self._check_estimate(est)
         self._send(now, out.q[0], thrust)
         ref_pos = ref_s.pos_m.tolist()
         if self.state == FLY:
             given = (self.core.anchor_meas_m[0] + self.published_offset_m).tolist()  # the pose as published
             self.errors_m.append(math.dist(given, ref_pos))
         self._log_control(ref_pos, ref_s, out, thrust)
+
+    def _check_estimate(self, est):
+        """An observer state no vehicle can be in is a fault: raised before its setpoint goes out."""
+        p, v = est.pos_m[0], est.vel_mps[0]
+        home = self.plan.home_ned_m
+        far = math.dist(p.tolist(), home.tolist())
+        vxy, vz = math.hypot(v[0], v[1]), abs(float(v[2]))
+        if far > DIVERGED_DISTANCE_M or vxy > DIVERGED_SPEED_XY_MPS or vz > DIVERGED_SPEED_Z_MPS:
+            raise EstimateDiverged(f"the observer's estimate diverged ({far:.0f} m from the take-off point, "
+                                   f"{vxy:.1f} m/s horizontally, {vz:.1f} m/s vertically; limits "
+                                   f"{DIVERGED_DISTANCE_M:g} m, {DIVERGED_SPEED_XY_MPS:g} and "
+                                   f"{DIVERGED_SPEED_Z_MPS:g} m/s): the control law stopped")
 
     def _log_control(self, ref_pos: list, ref_s, out: FC.Output, thrust: float):
         r, est, c = self.row, out.estimate, out.control
@@ -660,24 +899,33 @@ class Node:
         self.row["streaming"] = 1
 
     def _emergency(self, now: float, why: str):
-        """Something broke inside the node: hand the vehicle to PX4's LAND, keep streaming a level hover."""
+        """Something broke inside the node, or its estimate is garbage: the law stops at once; PX4's
+        AUTO.LAND is asked for while the descent's level setpoint streams; refused, the node descends
+        blind (_handing_over)."""
         if why != self._last_emergency:  # once per cause, not once per tick until PX4 confirms
             log.error("%s", why)
             self._last_emergency = why
         if self.state in OWNING or self.state in (LANDING, HANDOVER):
-            q = euler_to_quat(0.0, 0.0, self.home_yaw)
-            hover = float(self.core.hover_thrust[0]) if self.core is not None else self.hover_thrust
-            self.link.send_attitude_target(now, q, hover)
-            if self.state in OWNING:
+            self.law_stopped = True
+            self.exit_code = EXIT_FAILED
+            try:
+                self._descent_setpoint(now)
+            except Exception:  # noqa: BLE001 - the stream must go on: a plain level setpoint
+                q = euler_to_quat(0.0, 0.0, self.home_yaw)
+                self.link.send_attitude_target(now, q, self.hover_thrust * (1.0 - DESCEND_ACCEL_MPS2 / 9.80665))
+            if self.state in OWNING or self.handover_mode != "AUTO.LAND":
                 self.handover_mode = "AUTO.LAND"
                 self._request_handover(now)
                 self.goto(now, HANDOVER, why, EXIT_FAILED)
-            elif self.link.tel.mode == self.handover_mode:
-                self.goto(now, LANDED_WAIT if self.handover_mode == "AUTO.LAND" else FAILED, why, EXIT_FAILED)
-            elif now - self.handover_asked_t > 1.0:
-                self._request_handover(now)
+        elif self.state == DESCEND:
+            q = euler_to_quat(0.0, 0.0, self.descend_yaw)
+            self.link.send_attitude_target(now, q, self.hover_thrust * (1.0 - DESCEND_ACCEL_MPS2 / 9.80665))
         elif self.state not in TERMINAL:
             self.goto(now, FAILED, why, EXIT_FAILED)
+
+
+class EstimateDiverged(ValueError):
+    """The observer's state is outside what the vehicle can do (far away, too fast)."""
 
 
 def _axes(v) -> str:

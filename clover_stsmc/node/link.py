@@ -35,7 +35,24 @@ M = mavutil.mavlink
 # What Link._handle reads. A listener registered with listen(fn, wants) adds its own; one appended
 # to `listeners` directly (selfcheck's, which reads everything) gets every message decoded.
 HANDLED = ("HEARTBEAT", "TIMESYNC", "ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET", "EXTENDED_SYS_STATE",
-           "SYS_STATUS", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK")
+           "SYS_STATUS", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK", "ESTIMATOR_STATUS", "DISTANCE_SENSOR")
+# ESTIMATOR_STATUS flags: what EKF2 has. A horizontal position it can navigate on is a relative one
+# that is not the constant-position mode EKF2 falls back to with no aiding (0xc1 on a real PX4
+# fusing vision before any vision arrived: attitude, vertical AGL, constant position).
+EKF_VEL_VERT, EKF_POS_HORIZ_REL, EKF_POS_VERT_ABS, EKF_POS_VERT_AGL, EKF_CONST_POS = 4, 8, 32, 64, 128
+
+
+def px4_position_problem(flags: int | None) -> str | None:
+    """Why EKF2's flags say PX4 has no local position to fly on, or None when it has one."""
+    if flags is None:
+        return "PX4 has sent no ESTIMATOR_STATUS yet, so whether it has a position is unknown"
+    if flags & EKF_CONST_POS:
+        return f"EKF2 is in constant-position mode, no aiding (ESTIMATOR_STATUS flags 0x{flags:x})"
+    if not flags & EKF_POS_HORIZ_REL:
+        return f"EKF2 has no horizontal position (ESTIMATOR_STATUS flags 0x{flags:x})"
+    if not flags & (EKF_POS_VERT_ABS | EKF_POS_VERT_AGL):
+        return f"EKF2 has no height (ESTIMATOR_STATUS flags 0x{flags:x})"
+    return None
 MAGIC_V1, MAGIC_V2 = 0xFE, 0xFD
 HEADER_V1, HEADER_V2, SIGNATURE_LEN = 6, 10, 13
 
@@ -176,6 +193,13 @@ class Telemetry:
     pitch_rad: float = 0.0
     yaw_rad: float = 0.0
     local_pos_ned_m: tuple = (0.0, 0.0, 0.0)  # PX4's own estimate (selfcheck compares the vision pose)
+    local_vel_ned_mps: tuple = (math.nan, math.nan, math.nan)
+    local_pos_t: float = -math.inf
+    estimator_flags: int | None = None  # ESTIMATOR_STATUS's flags: what EKF2 has (px4_position_problem)
+    estimator_t: float = -math.inf
+    range_m: float = math.nan  # the downward rangefinder (DISTANCE_SENSOR), m
+    range_min_m: float = math.nan
+    range_t: float = -math.inf
     battery_pct: int = -1
     setpoint_echo: tuple | None = None  # (t, q, thrust) of PX4's ATTITUDE_TARGET: in OFFBOARD, the last accepted
     params: dict = field(default_factory=dict)
@@ -270,7 +294,7 @@ class Link:
                 if fast_local and msg_id == LOCAL_POSITION_ID:  # 30 a second, likewise
                     if sysid == self.target_system:
                         self.tel.rx_t = now
-                        self._on_local_position(*payload_fields(frame, LOCAL_POSITION_PAYLOAD)[1:4])
+                        self._on_local_position(*payload_fields(frame, LOCAL_POSITION_PAYLOAD)[1:7], now=now)
                     continue
                 if wanted is not None and msg_id not in wanted:
                     # Still proof the autopilot is there (its CRC held; unsigned links only).
@@ -346,7 +370,13 @@ class Link:
         if kind == "ATTITUDE":
             self._on_attitude(msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw, now)
         elif kind == "LOCAL_POSITION_NED":
-            self._on_local_position(msg.x, msg.y, msg.z)
+            self._on_local_position(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, now=now)
+        elif kind == "ESTIMATOR_STATUS":
+            self.tel.estimator_flags, self.tel.estimator_t = int(msg.flags), now
+        elif kind == "DISTANCE_SENSOR":
+            if msg.orientation == M.MAV_SENSOR_ROTATION_PITCH_270 and msg.current_distance > 0:
+                self.tel.range_m, self.tel.range_min_m = msg.current_distance * 0.01, msg.min_distance * 0.01
+                self.tel.range_t = now
         elif kind == "ATTITUDE_TARGET":
             self.tel.setpoint_echo = (now, tuple(msg.q), msg.thrust)
         elif kind == "EXTENDED_SYS_STATE":
@@ -369,9 +399,16 @@ class Link:
                 pc.result = msg.result
                 self.done[msg.command] = self.pending.pop(msg.command)
 
-    def _on_local_position(self, x: float, y: float, z: float):
+    def _on_local_position(self, x: float, y: float, z: float, vx: float = math.nan, vy: float = math.nan,
+                           vz: float = math.nan, now: float = -math.inf):
         if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
             self.tel.local_pos_ned_m = (x, y, z)
+            self.tel.local_vel_ned_mps = (vx, vy, vz)
+            self.tel.local_pos_t = now
+
+    def px4_position_problem(self) -> str | None:
+        """Why PX4 has no local position of its own to fly on now, or None (px4_position_problem)."""
+        return px4_position_problem(self.tel.estimator_flags)
 
     def _on_attitude(self, time_boot_ms: int, roll: float, pitch: float, yaw: float, now: float):
         if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):

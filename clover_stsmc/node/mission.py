@@ -75,11 +75,15 @@ class FlightPlan:
         return self.fly.sample(min(t_s - self.takeoff_s, self.fly_s))
 
 
-def plan(m: Mission, home_ned_m) -> FlightPlan:
+def plan(m: Mission, home_ned_m, map_offset_ned_m=None) -> FlightPlan:
+    """The plan from the take-off point `home_ned_m` in the node's frame. `map_offset_ned_m`: the map
+    frame minus the node's (the camera's alignment at its first pose, when PX4's position stood in
+    before it); waypoints, given in the map frame, are shifted by it."""
     home = np.asarray(home_ned_m, dtype=float).reshape(3)
     top = home + np.array([0.0, 0.0, -m.altitude_m])
+    shift = np.zeros(3) if map_offset_ned_m is None else np.asarray(map_offset_ned_m, dtype=float).reshape(3)
     if m.trajectory == "waypoints":
-        first = map_to_ned(m.waypoints_map_m[0])
+        first = map_to_ned(m.waypoints_map_m[0]) - shift
         top = np.array([home[0], home[1], first[2]])
     climb = Waypoints([home, top], speed_mps=m.takeoff_speed_mps, accel_mps2=0.5)
     takeoff_s = climb.duration_s + m.hover_after_takeoff_s
@@ -92,7 +96,7 @@ def plan(m: Mission, home_ned_m) -> FlightPlan:
     elif m.trajectory == "hover":
         inner = Hover(centre, duration_s=m.duration_s)
     else:
-        inner = Waypoints(map_to_ned(np.asarray(m.waypoints_map_m)), m.speed_mps, m.accel_mps2)
+        inner = Waypoints(map_to_ned(np.asarray(m.waypoints_map_m)) - shift, m.speed_mps, m.accel_mps2)
     fly = RampIn(inner, top, max_speed_mps=m.ramp_speed_mps, max_accel_mps2=0.5)
     fly_s = inner.duration_s if m.trajectory == "waypoints" else m.duration_s
     return FlightPlan(home, climb, takeoff_s, fly, float(fly_s))

@@ -97,10 +97,17 @@ class MavlinkPose:
     def __init__(self, link, velocity_blend_rad_s: float = 0.0):
         self._new: list[PoseMeasurement] = []
         self.blend = VelocityBlend(velocity_blend_rad_s) if velocity_blend_rad_s > 0.0 else None
+        self.link = link
         link.listen(self._on_message, ("LOCAL_POSITION_NED",))
 
     def _on_message(self, msg, now: float):
         if msg.get_type() == "LOCAL_POSITION_NED":
+            if self.link.px4_position_problem() is not None:
+                # EKF2 says it has no position (dead reckoning, constant-position mode): what it
+                # publishes is no pose, however smooth it looks.
+                if self.blend is not None:
+                    self.blend.reset()
+                return
             p = (msg.x, msg.y, msg.z)
             if all(math.isfinite(v) and abs(v) < 1e4 for v in p):
                 if self.blend is None:
@@ -182,8 +189,13 @@ class ArucoPose:
 
     # On the ground a Clover's camera is too close to the floor to see a whole marker. Until the
     # first accepted frame, PX4's own local position (optical flow + rangefinder on the Clover)
-    # stands in, for pre-flight and the first metres of the climb, never longer than this after arming.
+    # stands in, for pre-flight and the climb, never longer than this after arming, and only
+    # while EKF2 says it has a position. That position is in PX4's frame (origin where EKF2
+    # started), not the map's: at the first camera pose the map frame is aligned to it (the
+    # offset, map minus PX4, is kept and subtracted from every camera pose), as the Clover's
+    # aruco_map frame appears where the drone is when it first sees the markers.
     PX4_FALLBACK_AFTER_ARMING_S = 10.0
+    SWITCH_WATCH_S = 0.5
     # Worker: a live camera (capture.wait) wakes it when bytes or a frame arrive, at the latest
     # after WAIT_S (to notice close()); a source without wait() (an image folder on the node's
     # clock) is looked at every IDLE_S (small against a 25 ms frame period). Polling a live camera
@@ -211,6 +223,15 @@ class ArucoPose:
             self.est.track_map_ids_only = True
         self._armed_t = None
         self._px4: list[PoseMeasurement] = []
+        self._px4_recent: deque = deque(maxlen=64)  # (t, pos) PX4 stand-ins, to align the map frame
+        self.fallback_used = False  # PX4's position stood in for a pose the node flew on
+        self._watching = False
+        # map frame minus the node's frame, NED m: zero when the camera gave the first pose
+        self.map_offset_ned_m = np.zeros(3)
+        self.switch = None  # (t_s, offset (3,)) once the camera took over from PX4's position
+        # |aligned camera pose - PX4's position at its capture time| over SWITCH_WATCH_S after the
+        # switch: how far apart the two sources are where the observer crosses from one to the other
+        self.switch_residuals_m: list[float] = []
         if link is not None:
             link.listen(self._on_message, ("LOCAL_POSITION_NED",))
         self._thread = None
@@ -230,10 +251,12 @@ class ArucoPose:
             self._thread.start()
 
     def _on_message(self, msg, now: float):
-        if not self.vision_seen and msg.get_type() == "LOCAL_POSITION_NED":
+        if msg.get_type() == "LOCAL_POSITION_NED":
             p = (msg.x, msg.y, msg.z)
-            if all(math.isfinite(v) and abs(v) < 1e4 for v in p):
-                self._px4.append(PoseMeasurement(now, p))
+            if all(math.isfinite(v) and abs(v) < 1e4 for v in p) and self.link.px4_position_problem() is None:
+                if not self.vision_seen:
+                    self._px4.append(PoseMeasurement(now, p))
+                self._px4_recent.append((now, p))
 
     def _fallback(self, now: float) -> list[PoseMeasurement]:
         out, self._px4 = self._px4, []
@@ -242,6 +265,47 @@ class ArucoPose:
             self._armed_t = now
         if armed and now - self._armed_t > self.PX4_FALLBACK_AFTER_ARMING_S:
             return []
+        self.fallback_used = self.fallback_used or bool(out)
+        return out
+
+    def _px4_at(self, t_s: float):
+        """PX4's stand-in position at t_s, interpolated between the two around it (the nearest end
+        outside them), or None without one."""
+        h = self._px4_recent
+        if not h:
+            return None
+        if t_s <= h[0][0]:
+            return np.asarray(h[0][1])
+        for (t0, p0), (t1, p1) in zip(h, list(h)[1:]):
+            if t0 <= t_s <= t1:
+                w = 0.0 if t1 == t0 else (t_s - t0) / (t1 - t0)
+                return np.asarray(p0) + w * (np.asarray(p1) - np.asarray(p0))
+        return np.asarray(h[-1][1])
+
+    def _align(self, vision: list[PoseMeasurement]) -> list[PoseMeasurement]:
+        """Camera poses in the node's frame: at the first one after PX4's stood in, the map frame is
+        aligned so that pose lands where PX4's position was at its capture time."""
+        if not self.vision_seen and self.fallback_used:
+            first = vision[0]
+            px4 = self._px4_at(first.t_s)
+            if px4 is not None:
+                self.map_offset_ned_m = np.asarray(first.pos_ned_m) - px4
+                self.switch = (first.t_s, self.map_offset_ned_m.copy())
+        if not self.map_offset_ned_m.any():
+            return vision
+        d = self.map_offset_ned_m
+        out = [PoseMeasurement(m.t_s, (m.pos_ned_m[0] - d[0], m.pos_ned_m[1] - d[1], m.pos_ned_m[2] - d[2]),
+                               m.yaw_rad) for m in vision]
+        if self.switch is not None and self._watching:
+            for m in out:
+                if m.t_s - self.switch[0] > self.SWITCH_WATCH_S:
+                    self._watching = False
+                    if self.link is not None:  # the comparison is over: LOCAL_POSITION_NED needs no decode
+                        self.link.unlisten(self._on_message)
+                    break
+                px4 = self._px4_at(m.t_s)
+                if px4 is not None and self._px4_recent[-1][0] >= m.t_s:
+                    self.switch_residuals_m.append(float(np.linalg.norm(np.asarray(m.pos_ned_m) - px4)))
         return out
 
     def _check_size(self, img):
@@ -256,9 +320,11 @@ class ArucoPose:
     def poll(self, now: float) -> list[PoseMeasurement]:
         vision = self._vision(now) if self._thread is None else self._take()
         if vision:
+            vision = self._align(vision)
             if not self.vision_seen:
                 self._px4 = []
-                if self.link is not None:  # the fallback is over: LOCAL_POSITION_NED needs no decode
+                self._watching = self.switch is not None
+                if self.link is not None and not self._watching:  # LOCAL_POSITION_NED needs no decode
                     self.link.unlisten(self._on_message)
             self.vision_seen = True
             return vision

@@ -4,6 +4,7 @@ lockstep run on a virtual clock (node and simulator stepped together, faster tha
 from __future__ import annotations
 
 import json
+import math
 import signal
 import socket
 import subprocess
@@ -176,7 +177,9 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
     # mode: our reads move no write position of the simulator's.
     sim_err = tempfile.TemporaryFile(mode="a+b")
     said = SimSaid(sim_err)
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=sim_err, text=True)
+    # Its own session: a Ctrl-C at the terminal, or a SIGTERM to the process group (timeout,
+    # systemd, a launcher), is the node's to land on, not the simulated vehicle's to vanish on.
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=sim_err, text=True, start_new_session=True)
     clock = None
     try:
         cfg = replace(cfg, node=replace(cfg.node, connection=f"udpin:127.0.0.1:{node_port}",
@@ -198,7 +201,8 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
             result = fly(cfg, mission, clock, log_path, controller, quiet, None, camera_spec=camera_spec)
         finally:
             rec.close()
-        return score_against_truth(result, [(clock.to_node(t), p) for t, p in rec.samples])
+        return score_against_truth(result, [(clock.to_node(t), p) for t, p in rec.samples],
+                                   truth_offset(result, cfg.node.pose, rec.origin_ned_m))
     finally:
         ports.release()
         proc.terminate()
@@ -308,7 +312,7 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     try:
         result = fly(cfg, mission, VirtualClock(0.0, advance), log_path, controller, quiet, truth_port,
                      camera_spec=camera_spec)
-        result = score_against_truth(result, truth)
+        result = score_against_truth(result, truth, truth_offset(result, cfg.node.pose, srv.ekf.origin_ned_m.tolist()))
         result.server = srv
         return result
     finally:
@@ -321,12 +325,14 @@ class TruthRecorder:
 
     def __init__(self, port: int):
         self.samples: list = []
+        self.origin_ned_m = [0.0, 0.0, 0.0]  # PX4's local origin in the truth's frame
         self._rx = UdpListener(port, self._on_datagram, "truth")
 
     def _on_datagram(self, data: bytes):
         try:
             rec = json.loads(data)
             self.samples.append((float(rec["t_s"]), rec["pos_ned_m"]))
+            self.origin_ned_m = rec.get("px4_origin_ned_m", self.origin_ned_m)
         except (ValueError, KeyError, TypeError):
             pass
 
@@ -334,8 +340,18 @@ class TruthRecorder:
         self._rx.close()
 
 
-def score_against_truth(result: FlightResult, samples: list) -> FlightResult:
-    """RMS and max of |true position - reference| over the FLY rows of the log."""
+def truth_offset(result: FlightResult, pose: str, px4_origin_ned_m) -> list:
+    """Where the node's frame's origin lies in the simulator's: the map's offset the camera aligned
+    at its first pose; PX4's local origin for a flight on PX4's position; else none (the camera's
+    map frame, which is the simulator's)."""
+    if result.switch is not None:
+        return list(result.switch["offset_ned_m"])
+    return list(px4_origin_ned_m) if pose == "mavlink" else [0.0, 0.0, 0.0]
+
+
+def score_against_truth(result: FlightResult, samples: list, offset_ned_m=(0.0, 0.0, 0.0)) -> FlightResult:
+    """RMS and max of |true position - reference| over the FLY rows of the log, the truth taken
+    into the node's frame (minus `offset_ned_m`)."""
     import numpy as np
 
     from .log import read_log
@@ -344,7 +360,7 @@ def score_against_truth(result: FlightResult, samples: list) -> FlightResult:
         return result
     log = read_log(result.log_path)
     t_truth = np.array([s[0] for s in samples])
-    p_truth = np.array([s[1] for s in samples], dtype=float)
+    p_truth = np.array([s[1] for s in samples], dtype=float) - np.asarray(offset_ned_m, dtype=float)
     errs = []
     for k, state in enumerate(log["state"]):
         if state != "FLY":
@@ -375,6 +391,12 @@ def summary_lines(result: FlightResult, controller: str) -> list[str]:
     if result.truth_rms_error_m is not None:
         lines.append(f"tracking, true position: RMS {result.truth_rms_error_m * 100:.2f} cm, "
                      f"max {result.truth_max_error_m * 100:.2f} cm")
+    sw = result.switch
+    if sw is not None:
+        d = sw["offset_ned_m"]
+        res = "" if sw["residual_m"] is None else f"; camera vs PX4 after it {sw['residual_m'] * 100:.1f} cm (median)"
+        lines.append(f"camera took over from PX4's position at {sw['height_m'] or 0:.2f} m: map frame offset "
+                     f"{math.hypot(*d) :.3f} m{res}")
     o = result.oscillation
     if "tilt_sp_p95_deg" in o:
         peak = (f"strongest 0.5-3 Hz line in u {o['peak_hz']:.2f} Hz at {o['peak_ratio']:.1f}x the band's median"
