@@ -38,6 +38,8 @@ log = logging.getLogger(__name__)
 USED_BGR = (0, 255, 0)
 REJECTED_BGR = (0, 0, 255)
 REFUSED_BGR = (0, 165, 255)  # a marker the pose would have used, in a frame refused whole
+MISSED_BGR = (255, 0, 255)  # found by the full detector on the page, not by the estimator's (tracking) one
+MISSED_REASON = "not seen while tracking"
 AXIS_BGR = ((0, 0, 255), (0, 255, 0), (255, 0, 0))  # x, y, z as cv2.drawFrameAxes
 AXIS_LENGTH_M = 0.5
 MIN_WIDTH_PX = 640  # small frames are enlarged (whole pixels) so the labels stay legible
@@ -58,6 +60,8 @@ class View:
     ext: object  # Extrinsics
     frames: int  # the estimator's count so far
     poses: int
+    dictionary: str = ""  # the map's: what the page's own full detector looks for ("": it does not look)
+    detector_cfg: object = None  # estimator.DetectorConfig
 
 
 def _vec(v, nd=4):
@@ -129,6 +133,107 @@ def camera_from_pose(pose, ext):
     return R_mc.T, -R_mc.T @ C
 
 
+_page_detectors: dict = {}
+_page_detectors_lock = threading.Lock()
+
+
+def missed_markers(view: View, markers: list) -> list:
+    """Markers the full detector finds in the frame that the estimator's detections lack, as
+    markers_json entries (status "missed"). While tracking, the estimator runs one adaptive-threshold
+    window sized for the markers' cells at the last height, which misses a few of them (a marker at
+    the frame's edge, tilted, or nearer than the rest): visible markers would be left without an
+    outline. Run here, on the viewer's thread, never in the estimating loop."""
+    if not view.dictionary:
+        return []
+    from .estimator import DetectorConfig, make_detector
+
+    h, w = view.image.shape[:2]
+    cfg = view.detector_cfg or DetectorConfig()
+    key = (w, view.dictionary, cfg)
+    with _page_detectors_lock:
+        det = _page_detectors.get(key)
+        if det is None:
+            det = _page_detectors[key] = make_detector(w, view.dictionary, cfg)
+        corners, ids, _ = det.detectMarkers(view.image)
+    if ids is None:
+        return []
+    have = [(m["id"], np.mean(m["corners_px"], axis=0)) for m in markers]
+    out = []
+    for c, i in zip(corners, ids.reshape(-1)):
+        c = np.asarray(c, float).reshape(4, 2)
+        centre = c.mean(axis=0)
+        if any(j == int(i) and np.linalg.norm(centre - cj) < 3.0 for j, cj in have):
+            continue
+        out.append({"id": int(i), "status": "missed", "reason": MISSED_REASON, "corners_px": [_vec(p, 2) for p in c]})
+    return out
+
+
+@dataclass(frozen=True)
+class Label:
+    text: str
+    org: tuple  # cv2.putText's origin (left end of the baseline)
+    box: tuple  # (x0, y0, x1, y1) of the dark box behind it, inclusive, inside the image
+    scale: float
+    thickness: int
+    colour: tuple
+    kind: str  # "id" or "reason"
+
+
+def _label_box(text, org, scale, th):
+    import cv2
+
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, th)
+    return (org[0] - 2, org[1] - h - 2, org[0] + w + 2, org[1] + base)
+
+
+def _inside(text, org, scale, th, width, height):
+    """The origin moved so that the label's whole box lies in the image (a label cut at the frame's
+    edge is unreadable, and the edge is where misreads and outliers happen)."""
+    x0, y0, x1, y1 = _label_box(text, org, scale, th)
+    dx = max(0, -x0) - max(0, x1 - (width - 1))
+    dy = max(0, -y0) - max(0, y1 - (height - 1))
+    org = (org[0] + dx, org[1] + dy)
+    return org, _label_box(text, org, scale, th)
+
+
+def _overlap(a, b) -> int:
+    return max(0, min(a[2], b[2]) - max(a[0], b[0]) + 1) * max(0, min(a[3], b[3]) - max(a[1], b[1]) + 1)
+
+
+def labels(markers: list, colours: list, outlines: list, width: int, height: int, th: int, one: int) -> list:
+    """Where each marker's id (its middle) and reason (under it, else above it) go in an image of
+    width x height: every box inside the image, and a reason placed where it covers no id (nor an
+    earlier reason) if any of its places does. `outlines`: the markers' corners in the image, fixed
+    point with `one` units a pixel."""
+    import cv2
+
+    out, taken = [], []
+    for m, colour, c in zip(markers, colours, outlines):
+        cx, cy = (int(v) for v in c.mean(axis=0) / one)
+        text = str(m["id"])
+        (tw, tht), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.5, th)
+        org, box = _inside(text, (cx - tw // 2, cy + tht // 2), 0.5, th, width, height)
+        out.append(Label(text, org, box, 0.5, th, colour, "id"))
+        taken.append(box)
+    for m, colour, c in zip(markers, colours, outlines):
+        if not m["reason"]:
+            continue
+        x_lo, x_hi = int(c[:, 0].min() / one), int(c[:, 0].max() / one)
+        y_lo, y_hi = int(c[:, 1].min() / one), int(c[:, 1].max() / one)
+        (tw, _), _ = cv2.getTextSize(m["reason"], cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
+        best = None
+        for org in ((x_lo, y_hi + 16), (x_hi - tw, y_hi + 16), (x_lo, y_lo - 8), (x_hi - tw, y_lo - 8)):
+            org, box = _inside(m["reason"], org, 0.4, 1, width, height)
+            cover = sum(_overlap(box, t) for t in taken)
+            if best is None or cover < best[0]:
+                best = (cover, org, box)
+            if cover == 0:
+                break
+        out.append(Label(m["reason"], best[1], best[2], 0.4, 1, colour, "reason"))
+        taken.append(best[2])
+    return out
+
+
 def annotate(view: View, rec: dict) -> np.ndarray:
     """The frame in colour with the markers, the map's axes and the pose drawn on it (BGR)."""
     import cv2
@@ -154,16 +259,15 @@ def annotate(view: View, rec: dict) -> np.ndarray:
             uv = px(view.cam.project(pts))
             for k in range(3):
                 cv2.arrowedLine(out, tuple(uv[0]), tuple(uv[k + 1]), AXIS_BGR[k], 2 * th, cv2.LINE_AA, SH, 0.1)
-    colours = [{"used": USED_BGR, "rejected": REJECTED_BGR}.get(m["status"], REFUSED_BGR) for m in rec["markers"]]
-    outlines = [px(m["corners_px"]) for m in rec["markers"]]
-    for m, colour, c in zip(rec["markers"], colours, outlines):
-        # The id in the middle, the reason under the marker; the outlines go over every label.
-        centre = tuple(int(v) for v in c.mean(axis=0) / ONE)
-        label = str(m["id"])
-        (tw, tht), _ = cv2.getTextSize(label, font, 0.5, th)
-        _label(out, label, (centre[0] - tw // 2, centre[1] + tht // 2), 0.5, colour, th)
-        if m["reason"]:
-            _label(out, m["reason"], (int(c[:, 0].min() / ONE), int(c[:, 1].max() / ONE) + 16), 0.4, colour, 1)
+    markers = rec["markers"] + missed_markers(view, rec["markers"])
+    colours = [{"used": USED_BGR, "rejected": REJECTED_BGR, "missed": MISSED_BGR}.get(m["status"], REFUSED_BGR)
+               for m in markers]
+    outlines = [px(m["corners_px"]) for m in markers]
+    # Reasons first and ids over them: an id is never hidden by another marker's reason; the
+    # outlines go over every label.
+    placed = labels(markers, colours, outlines, out.shape[1], out.shape[0], th, ONE)
+    for lab in sorted(placed, key=lambda lab: lab.kind == "id"):
+        _label(out, lab)
     for colour, c in zip(colours, outlines):
         cv2.polylines(out, [c.reshape(-1, 1, 2)], True, colour, th + 1, cv2.LINE_AA, SH)
     # The pose in a strip below the frame, not over it: the frame is what is being debugged.
@@ -174,13 +278,17 @@ def annotate(view: View, rec: dict) -> np.ndarray:
     return np.vstack([out, strip])
 
 
-def _label(img, text, org, scale, colour, th):
+def _label(img, lab: Label):
     """Text in the marker's colour on a dark box, legible on the black marker and the white floor."""
     import cv2
 
-    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, th)
-    cv2.rectangle(img, (org[0] - 2, org[1] - h - 2), (org[0] + w + 2, org[1] + base), (0, 0, 0), cv2.FILLED)
-    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, colour, th, cv2.LINE_AA)
+    cv2.rectangle(img, lab.box[:2], lab.box[2:], (0, 0, 0), cv2.FILLED)
+    cv2.putText(img, lab.text, lab.org, cv2.FONT_HERSHEY_SIMPLEX, lab.scale, lab.colour, lab.thickness, cv2.LINE_AA)
+
+
+def _dictionary(est) -> str:
+    m = getattr(est, "map", None)
+    return getattr(m, "dictionary", "") if m is not None else ""
 
 
 class LivePage:
@@ -201,7 +309,8 @@ class LivePage:
     def offer(self, frame, pose, est) -> None:
         """Hand over a frame and what the estimator made of it. O(1): no copy, no drawing."""
         view = View(frame.image, frame.t_s, pose, est.detections, "" if pose is not None else est.stats.last_reason,
-                    est.cam, est.ext, est.stats.frames, est.stats.poses)
+                    est.cam, est.ext, est.stats.frames, est.stats.poses, _dictionary(est),
+                    getattr(est, "detector_cfg", None))
         with self._cond:
             self._view = view
             self._seq += 1
@@ -430,7 +539,7 @@ def once(vision_cfg, image_path: str) -> int:
         est.set_camera(est.cam.rescaled(w, h))
     pose = est.estimate(img, 0.0)
     view = View(img, 0.0, pose, est.detections, "" if pose is not None else est.stats.last_reason, est.cam, est.ext,
-                est.stats.frames, est.stats.poses)
+                est.stats.frames, est.stats.poses, _dictionary(est), est.detector_cfg)
     rec = record(view)
     for k in ("frame_rate_hz", "pose_rate_hz", "frames", "poses", "frame_t_s"):
         rec.pop(k)
