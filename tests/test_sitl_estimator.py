@@ -1,7 +1,10 @@
-"""The simulated PX4's published estimate (sitl/estimator.py): its statistics are the stated ones, its
-velocity is consistent with its position, it is seeded, and it is what goes out over MAVLink."""
+"""The simulated PX4's published estimate (sitl/estimator.py): its statistics are the stated ones and
+those of real PX4 SIH flights (its velocity wrong in its own way, not the derivative of its position),
+it is seeded, and it is what goes out over MAVLink."""
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,27 +44,119 @@ def run(model, seconds, seed=1, every=5):
     return slow, np.array(pub_p), np.array(pub_v)
 
 
-def test_px4_sih_error_has_the_figures_measured_on_px4():
+def test_px4_sih_error_has_the_figures_of_the_model():
     slow, pub, _ = run("px4-sih", 3000.0)
     std = slow.std(axis=0)
-    assert 0.12 < std[0] < 0.18 and 0.12 < std[1] < 0.18  # issue 12: 0.09-0.20 m, ~0.15 taken
-    assert 0.65 < std[2] < 0.95  # 0.7-1.0 m
+    assert 0.15 < std[0] < 0.20 and 0.20 < std[1] < 0.27  # 0.174 / 0.234: y is SIH's worst axis
+    assert 0.65 < std[2] < 0.95  # 0.8
     for i in range(2):
-        assert 3.0 < correlation_time_s(slow[:, i], DT) < 7.0
-    assert 7.0 < correlation_time_s(slow[:, 2], DT) < 12.0
+        assert 6.0 < correlation_time_s(slow[:, i], DT) < 12.0  # 8 s, plus the smoothing
+    assert 7.0 < correlation_time_s(slow[:, 2], DT) < 14.0
     fast = pub - slow[::5]
-    assert np.all(np.abs(fast.std(axis=0) - 0.007) < 0.001)  # ~7 mm at the message rate
+    assert np.all(np.abs(fast.std(axis=0) - 0.002) < 0.0005)  # ~2 mm at the message rate
 
 
-def test_published_velocity_is_the_derivative_of_the_published_error():
-    # Consistency, not truth: integrating the published velocity error gives back the slow position
-    # error's change (the white parts average out).
-    slow, _, vel = run("px4-sih", 200.0, every=1)
-    integrated = np.cumsum(vel, axis=0) * DT
-    drift = slow - slow[0]
-    err = np.abs(integrated[:-1] - drift[1:])
-    assert err.max() < 0.05 * np.abs(drift).max() + 0.01
-    assert np.abs(vel).std(axis=0)[0] > 0.03  # and the velocity is not the truth's
+# Real PX4 v1.15.4 SIH, the helix flown twice per estimator (px4-sih-flights' README, per axis x, y, z,
+# the mean of the two flights; the drift from scripts/fit_estimator.py): EKF2's published velocity
+# is off the truth by far more than the derivative of its own position is.
+REAL = {
+    "px4-sih": {"vel_minus_dpos_rms_mps": (0.171, 0.275, 0.163), "vel_rms_mps": (0.183, 0.296, 0.208),
+                "dpos_rms_mps": (0.051, 0.086, 0.187), "pos_std_m": (0.138, 0.202, 1.165),
+                "drift_mps": (0.033, 0.197, 0.136)},
+    "vision": {"vel_minus_dpos_rms_mps": (0.047, 0.101, 0.074), "vel_rms_mps": (0.048, 0.103, 0.076),
+               "dpos_rms_mps": (0.020, 0.062, 0.050), "pos_std_m": (0.016, 0.041, 0.027),
+               "drift_mps": (0.005, 0.013, 0.016)},
+}
+
+
+def helix_flights(model, n=24, seconds=40.0, seed=7):
+    """n simulated 40 s airborne windows (the real flights' length) of the default helix, published
+    at 50 Hz, measured as the real ones were (scripts/fit_estimator.py): the mean per-axis figures."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
+    from fit_estimator import statistics
+
+    e = Estimator(MODELS[model], DT, seed, n=n)
+    every = 5
+    k_all = int(seconds / DT)
+    t = np.arange(k_all) * DT
+    w = 0.5
+    truth = np.stack([np.cos(w * t), np.sin(w * t), -2.0 - 0.05 * t], 1)
+    truth_v = np.stack([-w * np.sin(w * t), w * np.cos(w * t), np.full_like(t, -0.05)], 1)
+    pos, vel = [], []
+    for k in range(k_all):
+        e.step(t[k], np.broadcast_to(truth[k], (n, 3)), np.broadcast_to(truth_v[k], (n, 3)))
+        if k % every == 0:
+            p, v = e.output()
+            pos.append(p)
+            vel.append(v)
+    pos, vel = np.array(pos), np.array(vel)
+    tp, tr = t[::every], truth[::every]
+    air = np.ones(len(tp), dtype=bool)
+    per = [statistics(tp, pos[:, i], vel[:, i], tr, air) for i in range(n)]
+    return {k: np.mean([p[k] for p in per], axis=0) for k in per[0]}
+
+
+@pytest.mark.parametrize("model", ["px4-sih", "vision"])
+def test_published_velocity_has_the_real_ekf2s_own_error(model):
+    # PX4's velocity is not the derivative of its position: the model's must not be either, by the
+    # real flights' figures per axis (+-30 %), and position minus the integral of velocity drifts.
+    got, real = helix_flights(model), REAL[model]
+    for key in ("vel_minus_dpos_rms_mps", "vel_rms_mps", "dpos_rms_mps"):
+        ratio = got[key] / np.array(real[key])
+        assert np.all((0.7 < ratio) & (ratio < 1.3)), (key, got[key], real[key])
+    pos = got["pos_std_m"] / np.array(real["pos_std_m"])
+    if model == "px4-sih":
+        # The vertical stays at 0.8 m (0.55-0.65 m over a 40 s window) against the real 1.1-1.2:
+        # docs/notes/estimator-fit.md says why.
+        assert np.all((0.7 < pos[:2]) & (pos[:2] < 1.3)) and 0.4 < got["pos_std_m"][2] < 0.8, got["pos_std_m"]
+    else:
+        assert np.all((0.7 < pos) & (pos < 1.3)), got["pos_std_m"]
+    assert np.all(got["drift_mps"] > 0.5 * np.array(real["drift_mps"])), got["drift_mps"]
+    # the slow velocity error follows the position error's swings, as EKF2's does (0.6-0.9 real)
+    assert np.all(got["vel_pos_corr"][:2] > 0.5), got["vel_pos_corr"]
+
+
+def test_optical_flow_velocity_is_not_its_positions_derivative():
+    # The flow's own slow error (scale, height), not white noise that integrates to nothing: over a
+    # 40 s window position - integral of velocity drifts by centimetres per second.
+    got = helix_flights("optical-flow", n=8)
+    assert np.all(got["drift_mps"][:2] > 0.005), got["drift_mps"]
+
+
+def test_slow_errors_are_what_is_published_without_the_white_part():
+    # PX4's own controller flies on EKF2's position and velocity: slow_errors() is the published
+    # error's slow part, its velocity EKF2's own (not the derivative of the position error).
+    e = Estimator(MODELS["px4-sih"], DT, 3, n=200)
+    z = np.zeros((200, 3))
+    pos_s, vel_s = [], []
+    for k in range(2500):
+        e.step(k * DT, z, z)
+        p, v = e.slow_errors()
+        pos_s.append(p.copy())
+        vel_s.append(v.copy())
+    pos_s, vel_s = np.array(pos_s), np.array(vel_s)
+    _, v_pub = e.output()
+    assert np.abs(v_pub - vel_s[-1]).std(axis=0)[1] < 0.02  # the white part only
+    dpos = np.diff(pos_s, axis=0) / DT
+    gap = (vel_s[1:] - dpos).std(axis=(0, 1))
+    assert gap[0] > 0.1 and gap[1] > 0.15, gap
+
+
+def test_truth_stays_exact_and_a_zero_scale_is_the_truth():
+    e = Estimator(MODELS["truth"], DT, 1)
+    e.step(0.0, np.array([1.0, 2.0, -3.0]), np.array([0.5, 0.0, 0.1]))
+    p, v = e.output()
+    assert np.array_equal(p, [1.0, 2.0, -3.0]) and np.array_equal(v, [0.5, 0.0, 0.1])
+    assert not any(np.any(x) for x in e.slow_errors())
+    b = Estimator(MODELS["px4-sih"], DT, 1, n=3, scale=[0.0, 1.0, 2.0])
+    for k in range(50):
+        b.step(k * DT, np.zeros((3, 3)), np.zeros((3, 3)))
+    pe, ve = b.errors()
+    assert not np.any(pe[0]) and not np.any(ve[0]) and np.any(ve[1])
+    a = Estimator(MODELS["px4-sih"], DT, 1, n=3)  # the scale multiplies the same draws
+    for k in range(50):
+        a.step(k * DT, np.zeros((3, 3)), np.zeros((3, 3)))
+    assert np.allclose(b.slow_errors()[1][2], 2 * a.slow_errors()[1][2])
 
 
 def test_the_estimate_is_seeded():
@@ -159,7 +254,7 @@ def test_a_batch_draws_independent_errors_with_the_same_statistics():
         e.step(k * DT, z, z)
     p, v = e.output()
     assert p.shape == v.shape == (400, 3)
-    assert 0.12 < p[:, 0].std() < 0.18 and 0.65 < p[:, 2].std() < 0.95  # across vehicles
+    assert 0.14 < p[:, 0].std() < 0.21 and 0.65 < p[:, 2].std() < 0.95  # across vehicles
     assert abs(np.corrcoef(p[:, 0], p[:, 1])[0, 1]) < 0.15
 
 
