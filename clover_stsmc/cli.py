@@ -314,28 +314,33 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
 def _add_plot(sub):
     p = sub.add_parser("design", help="identify the inner loop and the position noise from a flight log; "
                                       "design the super-twisting lead and gains for them")
-    p.add_argument("--log", required=True, help="a flight log CSV (clover-stsmc fly's)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--log", help="a flight log CSV (clover-stsmc fly's)")
+    src.add_argument("--ulog", help="PX4's own log of a flight (.ulg, or .ulg.xz): the inner loop, the estimator's "
+                                    "noise and, with the simulator's ground truth, its errors")
     p.add_argument("--config", default=None, help="the configuration the flight flew with (default: the defaults)")
     p.add_argument("--u-std-max", type=bounded(float, 0.01, 10), default=0.5,
                    help="bound on the predicted oscillation of u per horizontal axis, m/s^2 (default 0.5)")
     p.set_defaults(func=_cmd_design)
 
-    p = sub.add_parser("plot", help="draw the paper-style figures of a flight log")
-    p.add_argument("log", type=Path)
+    p = sub.add_parser("plot", help="draw the paper-style figures of a flight log, or the figures of PX4's ULog")
+    p.add_argument("log", type=Path, help="a flight log CSV, or PX4's .ulg / .ulg.xz")
     p.add_argument("--out", type=Path, default=None, help="folder for the figures (default: beside the log)")
     p.set_defaults(func=_cmd_plot)
 
 
 def _cmd_design(args) -> int:
-    from .design_log import main
+    from .design_log import main, main_ulog
 
+    if args.ulog:
+        return main_ulog(args.ulog, args.config, args.u_std_max)
     return main(args.log, args.config, args.u_std_max)
 
 
 def _cmd_plot(args) -> int:
     from .plot import plot_log, require_plots
     require_plots()
-    out = args.out or args.log.with_suffix("")
+    out = args.out or args.log.with_name(args.log.name.removesuffix(".xz")).with_suffix("")
     figs = plot_log(args.log, out)
     print(f"figures: {', '.join(str(f) for f in figs)}")
     return 0
