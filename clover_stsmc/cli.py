@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from .errors import LEVELS, UserError, setup_logging
+from .warmup import warm_kernels
 
 log = logging.getLogger(__name__)
 
@@ -589,54 +590,16 @@ def _sitl_estimator(args):
     return load_scenario(args.sitl_scenario).estimator.model  # none given: the dirty default, px4-sih
 
 
-def warm_kernels(cfg, controllers, sitl: bool = False, camera: bool = False) -> tuple[float, int, int]:
-    """Compile, or load from the cache, every kernel the node's loop calls (Node._warm_up, for each
-    controller), the simulator's with sitl and its synthetic camera's with camera (a render costs
-    seconds); say what it cost. Returns (s, compiled, loaded)."""
-    from . import _jit
-    from .node.flight import Node
-
-    folder = _jit.cache_folder()
-    if folder is None or not any(folder.rglob("*.nbi")):
-        log.info("compiling the flight kernels: the first run after an install takes 10-60 s here, minutes on "
-                 "a Pi; `clover-stsmc warm-up` does it ahead")
-
-    def work():
-        for name in controllers:
-            # The node's own list, on a node with nothing attached: _warm_up reads only its config.
-            Node(cfg, None, None, None, None, None, name)._warm_up()
-        if sitl:
-            from sitl.autopilot import Autopilot
-            from sitl.physics import VehicleBatch
-            from sitl.scenario import load_scenario
-            from sitl.vehicle import load_airframe
-
-            import numpy as np
-
-            from sitl.camera import SyntheticCamera
-            from .vision.camera import clover_camera
-            from .vision.maps import load_map
-
-            sc = load_scenario(None)
-            Autopilot(VehicleBatch(load_airframe(sc.airframe), 1, sc.rate_hz, disturbance=sc.disturbance)).warm_up()
-            if camera:
-                SyntheticCamera(load_map("cmit"), clover_camera()).render([4.5, 4.5, -1.5], np.eye(3))
-
-    secs, compiled, loaded = _jit.compile_report(work)
-    # News when something compiled; with a warm cache only a debug line (a bad flag found after
-    # this must still be the one line the user sees).
-    log.log(logging.INFO if compiled else logging.DEBUG,
-            f"kernels ready in {secs:.1f} s ({compiled} compiled, {loaded} loaded from the cache)")
-    return secs, compiled, loaded
-
-
 def _add_warm_up(sub):
     p = sub.add_parser("warm-up", help="compile and cache the flight kernels now (after an install, before a flight)",
                        description="Compile every kernel the node's control loop calls, for both controllers, "
-                                   "into the cache (~/.cache/clover-stsmc/numba), so the first `fly` starts at "
-                                   "once. A reinstall of the same version keeps the cache.")
+                                   "and those of the simulated PX4 and its camera that `fly --sitl` starts, into "
+                                   "the cache (~/.cache/clover-stsmc/numba), so the first `fly` or `fly --sitl` "
+                                   "starts at once. A reinstall of the same version keeps the cache.")
     p.add_argument("--config", type=Path, default=None, help="configuration YAML (control: section)")
-    p.add_argument("--sitl", action="store_true", help="also the simulated PX4's and its camera's (for dry runs)")
+    p.add_argument("--node-only", action="store_true",
+                   help="only the node's kernels, not the simulator's (a vehicle that never flies a dry run)")
+    p.add_argument("--sitl", action="store_true", help=argparse.SUPPRESS)  # the default now; old scripts pass it
     p.set_defaults(func=_cmd_warm_up)
 
 
@@ -645,7 +608,9 @@ def _cmd_warm_up(args) -> int:
     from .config import load_config
 
     cfg = load_config(args.config)
-    secs, compiled, loaded = warm_kernels(cfg, ["stsmc", "pid"], args.sitl, camera=args.sitl)
+    sim = not args.node_only
+    # hint=False: the line said at the first compile must not tell the user to run this very command.
+    secs, compiled, loaded = warm_kernels(cfg, ["stsmc", "pid"], sitl=sim, camera=sim, hint=False)
     print(f"warm-up: {compiled} kernel versions compiled, {loaded} loaded from the cache, in {secs:.1f} s; "
           f"cache: {_jit.cache_folder() or 'numba default'}")
     return 0

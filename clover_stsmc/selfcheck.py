@@ -655,7 +655,7 @@ def _sample_control(cfg, snap: Snapshot, n_steps: int = 2000):
         ctrl.step(st, z, Reference(z, z, z), np.zeros(1), cfg.control.dt_s, np.zeros(1))
 
     try:  # every kernel the node's loop calls, as `clover-stsmc warm-up` compiles them
-        from .cli import warm_kernels
+        from .warmup import warm_kernels
     except ImportError:
         warm_kernels = None
     report = getattr(_jit, "compile_report", None)
