@@ -175,8 +175,9 @@ class Clover:
     def __init__(self, connection: str | None = None, config: Config | str | Path | None = None,
                  sitl: bool = False, speed: float = 1.0, log_path: str | Path | None = None,
                  controller: str | None = None, quiet: bool = True, takeoff_speed_mps: float = 0.5,
-                 sitl_estimator: str | None = None, sitl_airframe: str | None = None):
-        from .cli import warm_kernels
+                 sitl_estimator: str | None = None, sitl_airframe: str | None = None,
+                 target_system: int | None = None):
+        from .warmup import say_on_stderr, warm_kernels
         from .node import run
         from .node.link import Link, parse_connection
         from .node.log import FlightLog
@@ -184,6 +185,10 @@ class Clover:
         cfg = config if isinstance(config, Config) else load_config(config)
         if connection:
             cfg = replace(cfg, node=replace(cfg.node, connection=connection))
+        if target_system is not None:
+            if isinstance(target_system, bool) or not isinstance(target_system, int) or not 1 <= target_system <= 255:
+                raise UserError(f"target_system is PX4's MAVLink system id, 1..255 (MAV_SYS_ID), got {target_system!r}")
+            cfg = replace(cfg, node=replace(cfg.node, target_system=target_system))
         self.sitl = None
         if sitl:
             # PX4's LOCAL_POSITION_NED as the pose, so the simulator's truth stays an independent check.
@@ -193,7 +198,8 @@ class Clover:
             raise UserError("pose 'sitl' reads the simulator's ground truth: use Clover(sitl=True)")
         parse_connection(cfg.node.connection)
         self.controller = controller or cfg.control.controller
-        warm_kernels(cfg, [self.controller], sitl=sitl, camera=cfg.node.pose == "aruco")
+        # A script has no log handler: a cold compile (10-60 s after an install) says so on stderr.
+        warm_kernels(cfg, [self.controller], sitl=sitl, camera=cfg.node.pose == "aruco", say=say_on_stderr)
         if sitl:
             # The simulated PX4 with a Clover's height source unless told (SITL_ESTIMATOR), sih's airframe.
             self.sitl = _Sitl(speed, [a for k, v in (("--estimator", sitl_estimator or SITL_ESTIMATOR),
@@ -309,10 +315,14 @@ class Clover:
                 self.link.poll(now)
                 for m in self.pose.poll(now):
                     self._last_pose = np.asarray(m.pos_ned_m, float)
-                if self._last_pose is not None:
-                    tel = self.link.tel
+                tel = self.link.tel
+                # Armed and the mode are the last HEARTBEAT's: a pose (the camera's, or PX4's own at
+                # 30 Hz against its 1 Hz heartbeat) may come first, and 'UNKNOWN' is no answer.
+                if self._last_pose is not None and math.isfinite(tel.heartbeat_t):
                     return self._last_pose, np.zeros(3), tel.yaw_rad, tel.armed, tel.mode, "IDLE"
                 if time.monotonic() > deadline:
+                    if self._last_pose is not None:
+                        raise FlightEnded(f"no HEARTBEAT from PX4{self._system()} on {self.cfg.node.connection}")
                     raise FlightEnded(f"no pose from '{self.pose.name}' on {self.cfg.node.connection}")
                 self._sleep()
         while self.node.snapshot is None:
@@ -321,6 +331,10 @@ class Clover:
             self._sleep()
         with self.node.snapshot_lock:
             return self.node.snapshot
+
+    def _system(self) -> str:
+        ts = self.cfg.node.target_system
+        return f" (system {ts})" if ts else ""
 
     def get_telemetry(self, frame_id: str = "aruco_map") -> Telemetry:
         pos, vel, yaw, armed, mode, state = self._snapshot()

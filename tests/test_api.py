@@ -1,11 +1,14 @@
 """The scripting API (clover_stsmc/api.py): scripts fly the simulated PX4 as its own process over
 real UDP on free loopback ports, on the simulator's clock (twice real time)."""
 
+import contextlib
 import math
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -207,3 +210,96 @@ def test_the_api_sitl_flies_a_clovers_height_source(tmp_path):
         assert 0.8 < lo and hi < 1.2, (seed, lo, hi)
     lo, _ = _true_height_range_m("px4-sih", 2, tmp_path)  # the estimate the dry run flies
     assert lo < 0.2
+
+
+# ---------------------------------------------------------------- before take-off, on a given PX4
+@contextlib.contextmanager
+def _px4(system_id: int = 1):
+    """The simulated PX4 in a thread over real UDP, as MAVLink system `system_id`; yields (server,
+    the port the node listens on)."""
+    from sitl.autopilot import Autopilot
+    from sitl.mavlink_server import Endpoint, SitlServer
+    from sitl.physics import VehicleBatch
+    from sitl.vehicle import load_airframe
+    from clover_stsmc.node.run import free_udp_port
+
+    port = free_udp_port()
+    srv = SitlServer(Autopilot(VehicleBatch(load_airframe("clover4"), 1)), Endpoint("127.0.0.1", 0),
+                     Endpoint("127.0.0.1", port), system_id=system_id)
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    try:
+        yield srv, port
+    finally:
+        srv.running = False
+        th.join(timeout=5)
+        srv.close()
+
+
+def _heartbeat_every(srv, seconds: float):
+    """PX4 beats that slowly from now on, beating once at once (what SET_MESSAGE_INTERVAL does; the
+    simulator refuses it for HEARTBEAT, message id 0, so its rate is set on the server)."""
+    srv.rates["HEARTBEAT"] = 1.0 / seconds
+    srv.next_due["HEARTBEAT"] = srv.t_s
+
+
+def test_telemetry_before_take_off_reports_the_mode_px4_beats():
+    """The pose (PX4's LOCAL_POSITION_NED, 30 a second) comes before the first HEARTBEAT (here one
+    in 3 s, PX4's is 1 a second): the telemetry waits for it, and says PX4's mode and armed state."""
+    with _px4() as (srv, port):
+        _heartbeat_every(srv, 3.0)
+        time.sleep(0.1)  # the beat SET_MESSAGE_INTERVAL gives at once went to nobody
+        c = Clover(connection=f"udpin:127.0.0.1:{port}", target_system=1)
+        try:
+            t = c.get_telemetry()
+            assert t.mode == srv.ap.mode != "UNKNOWN", (t.mode, srv.ap.mode)
+            assert t.armed is False and t.state == "IDLE"
+        finally:
+            c.close()
+
+
+def test_target_system_picks_the_px4_to_fly():
+    with _px4(system_id=7) as (srv, port):
+        c = Clover(connection=f"udpin:127.0.0.1:{port}", target_system=7)
+        try:
+            assert c.cfg.node.target_system == 7 and c.link.target_system == 7  # before any message
+            t = c.get_telemetry()
+            assert t.mode == srv.ap.mode and c.link.target_system == 7
+        finally:
+            c.close()
+    for bad in (0, 256, "7", 7.0, True):
+        with pytest.raises(UserError, match="target_system"):
+            Clover(connection="udpin:127.0.0.1:14540", target_system=bad)
+
+
+STARTUP_SCRIPT = textwrap.dedent("""
+    import sys, time
+    t0 = time.monotonic()
+    from clover_stsmc.api import Clover
+    c = Clover(connection=sys.argv[1])
+    print(f"{time.monotonic() - t0:.2f}", flush=True)
+    c.close()
+""")
+
+
+def test_clover_says_in_one_line_while_it_compiles(tmp_path):
+    """Clover() on an empty kernel cache compiles the node's kernels (tens of seconds): a script
+    has no log handler, so the one line goes to stderr; on the cache it says nothing."""
+    import os
+
+    from clover_stsmc.node.run import free_udp_port
+
+    script = tmp_path / "start.py"
+    script.write_text(STARTUP_SCRIPT)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "PYTHONPATH": str(ROOT)}
+    runs = []
+    for _ in range(2):
+        r = subprocess.run([sys.executable, str(script), f"udpin:127.0.0.1:{free_udp_port()}"], capture_output=True,
+                           text=True, env=env, timeout=600, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr[-2000:]
+        runs.append((float(r.stdout.split()[-1]), r.stderr.strip().splitlines()))
+    (cold_s, cold_err), (warm_s, warm_err) = runs
+    said = [x for x in cold_err if "compiling the flight kernels" in x]
+    assert len(said) == 1 and "clover-stsmc warm-up" in said[0], cold_err
+    assert not [x for x in warm_err if "compiling" in x], warm_err
+    assert warm_s < cold_s, runs
