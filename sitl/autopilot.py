@@ -108,6 +108,7 @@ class Autopilot:
         self.ekf = None
         self.mode_after_disarm = "AUTO.LOITER"
         self.descending = False  # in AUTO.LAND without a position: PX4's Descend, reported as LAND
+        self.refuse_land = False  # fault land_refused: AUTO.LAND denied as without a local position
         self.apply_params()
 
     # ----------------------------------------------------------------- parameters
@@ -282,7 +283,7 @@ class Autopilot:
         if name == "AUTO.TAKEOFF" and not self.armed:
             self.say(CRITICAL, "Takeoff denied: disarmed")
             return TEMPORARILY_REJECTED
-        missing = self.missing_for(name)
+        missing = self.missing_for(name) or ("local" if name == "AUTO.LAND" and self.refuse_land else None)
         if missing:
             # PX4's commander: "Switching to <mode> is currently not possible" and a DENIED ack; QGC
             # shows "No valid local position".
@@ -335,6 +336,9 @@ class Autopilot:
                 acc = np.where(np.isnan(p.acc), 0.0, p.acc)
                 self._fly_to(pos, vel, acc, p.yaw if _given(p.yaw) else self.yaw, t)
                 return
+        if self.mode == "AUTO.LAND" and not self.descending and self.missing_for("AUTO.LAND"):
+            self.descending = True  # the position went while landing: PX4's failsafe descends
+            self.say(CRITICAL, "Failsafe activated: Descend")
         if self.mode == "AUTO.LAND" and self.descending:
             self._descend()
             return

@@ -19,7 +19,9 @@ vehicle:  gust (m/s^2 [n, e, d], an acceleration well above the disturbance boun
           published off by this fraction)
 operator: pilot_takeover (mode: POSCTL by default; an RC switch)
 autopilot: offboard_reject, arm_reject (value: how many requests PX4 answers TEMPORARILY_REJECTED
-          first, default 1: a slow start, its offboard stream check or its arming checks not settled)
+          first, default 1: a slow start, its offboard stream check or its arming checks not settled),
+          land_refused (PX4 denies AUTO.LAND, as without a local position), estimate_runaway (value
+          m/s, default 20: EKF2's published position runs away north at that speed, a diverged filter)
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ from clover_stsmc.errors import UserError
 
 KINDS = ("camera_blackout", "camera_fps", "camera_latency", "camera_blur", "camera_exposure", "camera_occlude",
          "camera_ghosts", "link_loss", "link_latency", "link_outage", "link_duplicate", "link_reorder", "reboot",
-         "gust", "mass_scale", "weak_motor", "hover_error", "pilot_takeover", "offboard_reject", "arm_reject")
+         "gust", "mass_scale", "weak_motor", "hover_error", "pilot_takeover", "offboard_reject", "arm_reject",
+         "land_refused", "estimate_runaway")
 
 
 @dataclass(frozen=True)
@@ -103,6 +106,8 @@ def check(f: Fault, where: str) -> Fault:
         ids = v if isinstance(v, (tuple, list)) else (v,)
         if not all(isinstance(i, (int, float)) and float(i).is_integer() and i >= 0 for i in ids):
             bad(f"{f.kind} takes marker ids")
+    if f.kind == "estimate_runaway" and v is not None and not (num and 0 < v <= 1000):
+        bad("estimate_runaway takes a speed in m/s, (0, 1000]")
     if f.kind in ("offboard_reject", "arm_reject") and v is not None and not (
             num and float(v).is_integer() and 1 <= v <= 1000):
         bad(f"{f.kind} takes how many requests to refuse, 1..1000")
@@ -235,6 +240,12 @@ class FaultInjector:
             if kind in by and (kind, by[kind].at_s) not in self._done_once:
                 self._done_once.add((kind, by[kind].at_s))
                 setattr(srv.ap, counter, 1 if by[kind].value is None else int(by[kind].value))
+        srv.ap.refuse_land = "land_refused" in by
+        if "estimate_runaway" in by:
+            f = by["estimate_runaway"]
+            srv.runaway = (f.at_s, 20.0 if f.value is None else float(f.value))
+        else:
+            srv.runaway = None
         # camera
         if srv.camera is not None and self._cam_base is not None:
             cfg = self._cam_base

@@ -155,6 +155,7 @@ class SitlServer:
             self.ap.estimate_error = self.estimator.slow_errors
         # What EKF2 has: aided or dead-reckoning, its local frame's origin, ESTIMATOR_STATUS's flags.
         from .ekf import Aiding
+        self.runaway = None  # (since, m/s): the fault estimate_runaway
         self.ekf = Aiding(estimator.model if estimator is not None else "truth", tuple(self.v.pos_ned_m[0]), seed)
         self.ap.ekf = self.ekf
         self.boot_wall = time.monotonic()
@@ -400,6 +401,10 @@ class SitlServer:
         elif name == "LOCAL_POSITION_NED":
             pos, vel = (v.pos_ned_m[0], v.vel_ned_mps[0]) if self.estimator is None else self.estimator.output()
             pos, vel = self.ekf.publish(pos, vel)
+            if self.runaway is not None:
+                since, speed = self.runaway
+                pos = pos + np.array([speed * max(0.0, self.t_s - since), 0.0, 0.0])
+                vel = vel + np.array([speed, 0.0, 0.0])
             pos = pos + (self.rng.normal(0, self.pos_noise, 3) if self.pos_noise > 0 else 0.0)
             msg = M.MAVLink_local_position_ned_message(ms, *pos, *vel)
         elif name == "HIGHRES_IMU":

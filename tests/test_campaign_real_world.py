@@ -89,7 +89,9 @@ def test_twice_the_sih_figures_doubles_the_estimate_error():
     pos_err, _ = e.errors()
     ratio = pos_err[1::2].std(axis=0) / pos_err[0::2].std(axis=0)
     np.testing.assert_allclose(ratio, 2.0, rtol=0.08)
-    np.testing.assert_allclose(pos_err[0::2].std(axis=0), [0.15, 0.15, 0.8], rtol=0.08)
+    c = MODELS["px4-sih"]
+    stated = np.array([c.horizontal_std_m, c.horizontal_std_m, c.vertical_std_m]) * np.array(c.axis_std_scale)
+    np.testing.assert_allclose(pos_err[0::2].std(axis=0), stated, rtol=0.08)
     unscaled = Estimator(MODELS["px4-sih"], 0.01, seed=3, n=n)
     for k in range(100):
         unscaled.step(k * 0.01)

@@ -59,6 +59,8 @@ class Flight:
                 on_step(srv)
         self.res = run.lockstep(cfg, mission, tmp_path / "f.csv", scenario=scenario, on_step=hook)
         self.srv = self.res.server
+        # the node's frame in the simulator's: PX4's origin, or the map offset the camera aligned
+        self.offset = np.asarray(run.truth_offset(self.res, pose, self.srv.ekf.origin_ned_m), dtype=float)
         self.log = read_log(self.res.log_path)
         flown(self.res.oscillation)  # the matrix's row shows this flight's oscillation figures
 
@@ -73,7 +75,7 @@ class Flight:
 
     def truth_at(self, t):
         ts = np.array([r[0] for r in self.trace])
-        ps = np.array([r[1] for r in self.trace])
+        ps = np.array([r[1] for r in self.trace]) - self.offset
         return np.array([np.interp(t, ts, ps[:, i]) for i in range(3)])
 
     def errors(self, t0, t1, axes="xyz"):
@@ -327,6 +329,34 @@ def test_pilot_takeover_stops_the_stream_and_is_never_fought(tmp_path):
     ok = f.res.exit_code == 3 and stop_s <= 1.1 and modes_after == {"POSCTL"}
     assert record("pilot flips RC to POSCTL", "node stops streaming within one heartbeat, never takes it back",
                   f"last setpoint {stop_s:.2f} s after; PX4 stayed in {sorted(modes_after)}; exit {f.res.exit_code}", ok)
+
+
+# ----------------------------------------------------------------------------- estimate and landing
+def test_px4_refusing_auto_land_gets_the_nodes_blind_descent(tmp_path):
+    f = Flight(tmp_path, [Fault("land_refused", T_FAULT)])
+    said = [r for _, b, r in f.transitions() if b == "DESCEND"]
+    down = [(t, p[2]) for t, p, *_ in f.trace if t >= f.res.transitions[-2][0]] if said else []
+    ok = bool(said) and f.res.state == "DESCENDED" and f.res.exit_code == 5 and f.landed_disarmed()
+    assert record("PX4 refuses AUTO.LAND (no local position)", "blind descent, level, until landed; disarm, exit 5",
+                  f"{said[0][:40] if said else 'no descent'}...; landed {f.landed_disarmed()}, exit {f.res.exit_code}",
+                  ok), (f.res.state, f.res.reason, len(down))
+
+
+def test_a_runaway_estimate_stops_the_law(tmp_path):
+    f = Flight(tmp_path, [Fault("estimate_runaway", T_FAULT, value=30.0)])
+    f.settle(15.0)
+    said = [r for _, b, r in f.transitions() if "diverged" in r]
+    ok = bool(said) and f.res.exit_code == 1 and f.landed_disarmed()
+    assert record("EKF2's position runs away at 30 m/s", "law stops at once, level, AUTO.LAND, exit 1",
+                  f"{said[0][:45] if said else 'not caught'}...; landed {f.landed_disarmed()}", ok)
+
+
+def test_no_marker_and_px4_on_vision_alone_never_arms(tmp_path):
+    f = Flight(tmp_path, pose="aruco", camera=CameraConfig(), estimator=MODELS["vision"])
+    armed = any(a for _, _, a, _, _ in f.trace)
+    ok = f.res.state == "FAILED" and not armed and "no marker in view" in f.res.reason
+    assert record("no marker from the ground, EKF2 on vision alone", "pre-flight refuses in one line, never arms",
+                  f"{f.res.reason[:60]}...; armed {armed}", ok)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])

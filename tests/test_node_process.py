@@ -46,6 +46,31 @@ def test_dry_run_sigint_mid_flight_lands_then_exits_0(tmp_path):
     assert cols["state"][-1] == "DONE" and cols["armed"][-1] == "0"
 
 
+def test_sigterm_to_the_process_group_lands_a_dry_run(tmp_path):
+    """As a launcher, systemd or `timeout -s TERM` stops it: the signal goes to the whole process
+    group, the node's simulator included, and the node must still land."""
+    import shutil
+
+    log = tmp_path / "f.csv"
+    launcher = ["timeout", "-s", "TERM", "600"] if shutil.which("timeout") else []
+    proc = subprocess.Popen(launcher + NODE + ["--sitl", "--trajectory", "hover", "--altitude-m", "1",
+                                               "--duration-s", "60", "--log", str(log)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        assert wait_log_state(log, "FLY", proc), "never reached FLY"
+        os.killpg(proc.pid, signal.SIGTERM)  # what timeout does when it fires, to its whole group
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert "FLY -> LANDING: interrupted" in err and "LANDED_WAIT -> DONE" in err, err[-2000:]
+    assert "LINK_LOST" not in err and "Traceback" not in err
+    cols = read_log(log)
+    assert cols["state"][-1] == "DONE" and cols["armed"][-1] == "0"
+    summary = json.loads((tmp_path / "f.summary.json").read_text())
+    assert summary["exit_code"] == 0 and summary["state"] == "DONE"
+
+
 def test_node_killed_in_flight_px4_failsafe_lands_it(tmp_path):
     ports = UdpPorts(2)
     node_port, truth_port = ports.ports

@@ -69,7 +69,8 @@ OSC_RECOVERING_M = 0.5
 # a constant 0.3 m/s^2 down (level, heading held). The node does the same when PX4 refuses AUTO.LAND.
 DESCEND_ACCEL_MPS2, DESCEND_SPEED_MPS, DESCEND_VEL_GAIN = 0.3, 0.7, 1.5
 DESCEND_ACCEL_LIMITS_MPS2 = (-2.0, 1.0)  # up, down: the velocity loop's authority either way
-HANDOVER_CONFIRM_S = 1.0  # a mode request PX4 neither confirms nor refuses in this long is refused
+HANDOVER_CONFIRM_S = 1.0
+HOVER_AVG_S = 2.0  # a mode request PX4 neither confirms nor refuses in this long is refused
 DISARM_RETRY_S = 0.5
 TOUCHDOWN_RANGE_M = 0.05  # the rangefinder this close to its minimum: on the ground
 # An observer state beyond these is not the vehicle's: it stops the law at once (a non-finite
@@ -189,6 +190,7 @@ class Node:
         self._switch_said = False
         self._switch_height_m = None
         self.ground_range_m = math.nan  # the rangefinder on the ground at arming: touchdown's reading
+        self._held_thrust = math.nan  # the law's thrust setpoints' vertical part, averaged (_descent_hover)
 
     # ------------------------------------------------------------------ bookkeeping
     def goto(self, now: float, state: str, reason: str, exit_code: int | None = None):
@@ -294,6 +296,8 @@ class Node:
             self.link.poll(now)
             self._take_measurements(now)
             self._step_state(now)
+        except EstimateDiverged as exc:
+            self._emergency(now, str(exc))
         except Exception as exc:  # noqa: BLE001 - a bug must not end the stream while we own the vehicle
             self._emergency(now, f"internal error: {type(exc).__name__}: {exc}")
         tel = self.link.tel
@@ -747,6 +751,12 @@ class Node:
         self._descent_setpoint(now)
 
     def _descent_hover(self) -> float:
+        """The thrust that held the vehicle up: the flight's own (its setpoints' vertical part,
+        averaged over HOVER_AVG_S while the law flew; the observer's disturbance folded in), else the
+        hover-thrust estimate, else MPC_THR_HOVER."""
+        h = self._held_thrust
+        if math.isfinite(h) and HTE.HOVER_MIN <= h <= HTE.HOVER_MAX:
+            return h
         h = float(self.core.hover_thrust[0]) if self.core is not None else math.nan
         return h if math.isfinite(h) and HTE.HOVER_MIN <= h <= HTE.HOVER_MAX else float(self.hover_thrust)
 
@@ -862,6 +872,12 @@ class Node:
                                      f"{np.round(est.pos_m[0], 3).tolist()} m)")
         self._check_estimate(est)
         self._send(now, out.q[0], thrust)
+        if self.state in OWNING and self._flight_time(now) > 0.0 and not frozen:
+            qx, qy = float(out.q[0][1]), float(out.q[0][2])
+            lift = thrust * (1.0 - 2.0 * (qx * qx + qy * qy))  # the body z axis' cosine to the vertical
+            k = self.stats.period_s / HOVER_AVG_S
+            self._held_thrust = lift if not math.isfinite(self._held_thrust) else self._held_thrust + k * (
+                lift - self._held_thrust)
         ref_pos = ref_s.pos_m.tolist()
         if self.state == FLY:
             given = (self.core.anchor_meas_m[0] + self.published_offset_m).tolist()  # the pose as published
