@@ -31,6 +31,9 @@ def build_parser(prog: str = "python -m sitl") -> argparse.ArgumentParser:
     p.add_argument("--estimator", default=None,
                    help="what LOCAL_POSITION_NED carries: the truth, or a PX4-like estimate (sitl/estimator.py; "
                         "default: the scenario's, else px4-sih; truth for the clean simulator)")
+    p.add_argument("--vision-feed-hz", type=float, default=None,
+                   help="--estimator vision: feed EKF2 an external vision of the truth at this rate, as motion "
+                        "capture would (default: the scenario's, else none: the node's camera feeds it)")
     p.add_argument("--instance", type=int, default=0, help="PX4 SITL instance: binds 14580+i, sends to 14540+i")
     p.add_argument("--bind", default=None, help="HOST:PORT to bind (default 127.0.0.1:14580+i)")
     p.add_argument("--remote", default=None, help="HOST:PORT to send to (default 127.0.0.1:14540+i)")
@@ -101,7 +104,8 @@ def make_server(args):
             key = load_key(args.signing_key)
         srv = SitlServer(ap, bind, remote, truth, position_noise_m=sc.position_noise_m,
                          attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed, signing_key=key,
-                         clock=clock, estimator=sc.estimator)
+                         clock=clock, estimator=sc.estimator,
+                         vision_feed_hz=sc.vision_feed_hz if args.vision_feed_hz is None else args.vision_feed_hz)
         map_path = args.map or sc.map
         if map_path:
             from .camera import make_camera_server

@@ -47,8 +47,12 @@ class Aiding:
     """One vehicle's EKF2 aiding. step() after every physics step; publish() maps the error
     model's estimate (in the truth's frame) to what LOCAL_POSITION_NED carries."""
 
-    def __init__(self, model: str, spawn_ned_m=(0.0, 0.0, 0.0), seed: int = 0):
+    def __init__(self, model: str, spawn_ned_m=(0.0, 0.0, 0.0), seed: int = 0, vision_feed_hz: float = 0.0):
+        """`vision_feed_hz` > 0: an external-vision system of its own (motion capture, or the real
+        flights' recorder: the truth at that rate) feeds EKF2 from boot, with no node camera."""
         self.model = model
+        self.vision_feed_hz = float(vision_feed_hz)
+        self._feed_next = 0.0
         self.source = SOURCES.get(model, "gps")
         spawn = np.zeros(3)
         spawn[: len(spawn_ned_m)] = spawn_ned_m
@@ -75,6 +79,9 @@ class Aiding:
 
     def step(self, t_s: float, dt_s: float):
         self.t_s = t_s
+        if self.vision_feed_hz > 0 and t_s >= self._feed_next:
+            self._feed_next = max(self._feed_next + 1.0 / self.vision_feed_hz, t_s)
+            self.on_vision(t_s)
         if self.aided:
             self.fused_t = t_s
             if not self.ever_aided:

@@ -122,7 +122,7 @@ class SitlServer:
                  remote: Endpoint = Endpoint("127.0.0.1", 14540), truth: Endpoint | None = None,
                  system_id: int = 1, component_id: int = 1, position_noise_m: float = 0.0,
                  attitude_noise_rad: float = 0.0, seed: int = 0, signing_key: bytes | None = None,
-                 clock: Endpoint | None = None, estimator=None):
+                 clock: Endpoint | None = None, estimator=None, vision_feed_hz: float = 0.0):
         self.ap, self.v = autopilot, autopilot.v
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((bind.host, bind.port))
@@ -156,7 +156,8 @@ class SitlServer:
         # What EKF2 has: aided or dead-reckoning, its local frame's origin, ESTIMATOR_STATUS's flags.
         from .ekf import Aiding
         self.runaway = None  # (since, m/s): the fault estimate_runaway
-        self.ekf = Aiding(estimator.model if estimator is not None else "truth", tuple(self.v.pos_ned_m[0]), seed)
+        self.ekf = Aiding(estimator.model if estimator is not None else "truth", tuple(self.v.pos_ned_m[0]), seed,
+                          vision_feed_hz)
         self.ap.ekf = self.ekf
         self.boot_wall = time.monotonic()
         self.t_s = 0.0

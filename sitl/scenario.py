@@ -28,6 +28,9 @@ class Scenario:
     camera: CameraConfig = field(default_factory=CameraConfig)
     faults: tuple = ()  # sitl.faults.Fault, on a schedule
     estimator: EstimatorConfig = field(default_factory=lambda: MODELS["truth"])  # what LOCAL_POSITION_NED carries
+    # An external-vision feed of EKF2's own (motion capture: the truth at this rate, Hz) for the
+    # `vision` estimator when no node camera feeds it; 0: none (sitl/ekf.py).
+    vision_feed_hz: float = 0.0
 
 
 # A simulator nobody said anything about is as dirty as a real PX4 SIH (issue 12): the node's field
@@ -87,6 +90,7 @@ def load_scenario(path: str | Path | None) -> Scenario:
         position_noise_m=nf.number("position_m", d.position_noise_m, 0, 1),
         attitude_noise_rad=nf.number("attitude_rad", d.attitude_noise_rad, 0, 0.5),
         preflight_failure=f.text("preflight_failure", None),
+        vision_feed_hz=f.number("vision_feed_hz", d.vision_feed_hz, 0, 500),
     )
     nf.done()
     cf = f.sub("camera")

@@ -80,7 +80,8 @@ DIVERGED_SPEED_XY_MPS, DIVERGED_SPEED_Z_MPS = 15.0, 8.0
 # How long the pre-flight waits for EKF2 to have a position before it refuses; and how long an
 # OFFBOARD left over from the last flight is watched for another writer's setpoints.
 PX4_POSITION_WAIT_S = 10.0
-LEFTOVER_PROBE_S = 1.0
+LEFTOVER_PROBE_S = 1.5
+LEFTOVER_PROBE_PERIOD_S = 0.2
 
 log = logging.getLogger(__name__)
 _ONE = np.ones(1, dtype=bool)  # "valid" for the one vehicle's pose (read-only use)
@@ -187,6 +188,7 @@ class Node:
         self.paused_s = 0.0  # time the plan stood still at the take-off height, waiting for the map
         self._leftover_probe_t = None  # when the watch of a leftover OFFBOARD began
         self._leftover_ok = False
+        self._leftover_probe_sent_t = -math.inf
         self._switch_said = False
         self._switch_height_m = None
         self.ground_range_m = math.nan  # the rangefinder on the ground at arming: touchdown's reading
@@ -434,7 +436,11 @@ class Node:
             if self._leftover_probe_t is None:
                 self._leftover_probe_t = now
                 self.home_yaw = tel.yaw_rad
-            self._idle_setpoint(now)
+            # Ours a few times a second only: another writer's stream (PX4 needs 2 Hz at least)
+            # then wins most of PX4's echoes, where at our 100 Hz it would hide behind ours.
+            if now - self._leftover_probe_sent_t >= LEFTOVER_PROBE_PERIOD_S:
+                self._leftover_probe_sent_t = now
+                self._idle_setpoint(now)
             if now - self._leftover_probe_t < LEFTOVER_PROBE_S:
                 return False  # still watching; the state's own checks wait meanwhile
             if ours:

@@ -283,7 +283,7 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     ap = Autopilot(vb, preflight_failure=sc.preflight_failure)
     srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", node_port), Endpoint("127.0.0.1", truth_port),
                      position_noise_m=sc.position_noise_m, attitude_noise_rad=sc.attitude_noise_rad, seed=sc.seed,
-                     signing_key=signing_key(cfg), estimator=sc.estimator)
+                     signing_key=signing_key(cfg), estimator=sc.estimator, vision_feed_hz=sc.vision_feed_hz)
     if map_path is not None:
         from sitl.camera import make_camera_server
 
