@@ -239,11 +239,10 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
     if args.sitl and args.sim_clock is not None:
         raise UserError("--sim-clock is for a simulator started by hand; --sitl runs on its simulator's clock already")
     if args.sitl and cfg.node.pose == "aruco" and args.estimator is None and args.sitl_scenario is None:
-        # A Clover flying on its camera has EKF2 fusing that camera's pose (the node's
-        # VISION_POSITION_ESTIMATE), not GPS and baro: the node takes off from PX4's local position
-        # before its first camera frame, and px4-sih's 0.8 m vertical error would put the mission's
-        # frame that far off (the camera page's test hovered at 1.5 m for 2 m).
-        args.estimator = "vision"
+        # A Clover flies its marker map the Clover's way: it takes off on PX4's own estimate (optical
+        # flow and rangefinder; no marker is in view from its legs) and the camera takes over in
+        # the air. EKF2 on vision alone has no position on the ground, so nothing would arm.
+        args.estimator = "optical-flow"
     if args.sitl:
         if args.speed != "max":
             try:
@@ -261,6 +260,11 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
         note = low_altitude_note(est_cfg, mission.altitude_m)
         if note:
             log.warning("%s", note)
+        # EKF2 on vision alone has a position only while vision feeds it: without the node's camera,
+        # an external vision system stands in (motion capture: the truth at 30 Hz, 5 mm noise).
+        feed_hz = 30.0 if est == "vision" and cfg.node.pose != "aruco" else 0.0
+        if feed_hz:
+            log.info("simulated PX4 on vision: fed the truth at %g Hz as motion capture would", feed_hz)
         if args.speed == "max":
             sc = sc0
             if args.paper_disturbance:
@@ -269,10 +273,13 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
                 sc = replace(sc, estimator=est_cfg)
             if args.airframe:
                 sc = replace(sc, airframe=args.airframe)
+            if feed_hz:
+                sc = replace(sc, vision_feed_hz=feed_hz)
             warm_kernels(cfg, [controller], sitl=True, camera=cfg.node.pose == "aruco")
             result = run.lockstep(cfg, mission, log_path, controller, args.quiet, sc)
         else:
-            extra = [a for k, v in (("--estimator", args.estimator), ("--airframe", args.airframe)) if v
+            extra = [a for k, v in (("--estimator", args.estimator), ("--airframe", args.airframe),
+                                    ("--vision-feed-hz", f"{feed_hz:g}" if feed_hz else None)) if v
                      for a in (k, v)]
             from sitl.vehicle import load_airframe
             from .config import with_airframe_drag
@@ -466,11 +473,10 @@ def _cmd_calibrate(args) -> int:
     names, images = load_folder(args.images)
     res = calibrate(images, spec, args.model, names=names)
     save_camera_info(res.camera, args.out)
-    K = res.camera.K
-    print(f"{args.out}: {res.camera.width}x{res.camera.height}, fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} "
-          f"cx {K[0, 2]:.2f} cy {K[1, 2]:.2f}; reprojection RMS {res.rms_px:.3f} px "
-          f"over {res.images_used} of {res.images_total} images")
-    print("per image: " + ", ".join(f"{n} {e:.2f} px" for n, e in res.per_image_rms_px))
+    first, *rest = [ln for ln in res.lines() if not ln.startswith("left out: ")]  # the warnings name those
+    print(f"{args.out}: {first}")
+    for line in rest:
+        print(line)
     for w in res.warnings:  # written all the same: the user decides, told why
         print(f"clover-stsmc: warning: {w}", file=sys.stderr)
     return 0
