@@ -226,3 +226,17 @@ def test_a_diverged_estimate_stops_the_law_at_once(tmp_path):
     tilt = [abs(float(log["roll_sp_rad"][i])) + abs(float(log["pitch_sp_rad"][i])) for i in range(k + 1, len(log["t_s"]))
             if log["roll_sp_rad"][i] and log["streaming"][i] == "1"]
     assert tilt and max(tilt) == 0.0  # level from the fault on: no command from the garbage
+
+
+def test_a_map_that_never_comes_into_view_waits_at_the_take_off_height_then_lands(tmp_path):
+    sc = Scenario(airframe="sih", estimator=MODELS["optical-flow"], camera=CameraConfig(),
+                  faults=(Fault("camera_blackout", 0.0),))
+    res = run.lockstep(aruco_cfg(), Mission(trajectory="helix", duration_s=10.0), tmp_path / "f.csv", scenario=sc)
+    kinds = [b for _, _, b, _ in res.transitions]
+    assert "FLY" not in kinds  # the trajectory starts on the camera, and the camera never came
+    reason = [r for _, _, b, r in res.transitions if b == "HANDOVER"][0]
+    assert "pose lost" in reason and "AUTO.LAND" in reason
+    assert res.exit_code == 1 and not res.server.ap.armed and res.switch is None
+    log = read_log(res.log_path)
+    ref_z = [float(z) for z, s in zip(log["ref_z_m"], log["state"]) if s == "TAKEOFF" and z]
+    assert min(ref_z) == pytest.approx(ref_z[0] - 2.0, abs=0.05)  # held at the take-off height, 2 m up
