@@ -81,3 +81,5 @@ def setup_logging(level: str = "info"):
     h.setFormatter(_Formatter(_stderr_is_the_journal()))
     root.addHandler(h)
     root.setLevel(getattr(logging, level.upper()))
+    # numba's compiler logs its bytecode at debug: hundreds of thousands of lines while it compiles
+    logging.getLogger("numba").setLevel(max(logging.WARNING, root.level))

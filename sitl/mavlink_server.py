@@ -336,7 +336,7 @@ class SitlServer:
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
             return self.ap.set_mode(t, 4, 2)
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = NAME_BY_ID.get(int(p[0] or -1))
+            name = NAME_BY_ID.get(-1 if p[0] is None else int(p[0]))
             if name is None or name == "AUTOPILOT_VERSION":
                 return UNSUPPORTED
             interval_us = p[1] if p[1] is not None else 0
@@ -351,7 +351,7 @@ class SitlServer:
             self.next_due[name] = self.t_s
             return ACCEPTED
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
-            name = NAME_BY_ID.get(int(p[0] or -1))
+            name = NAME_BY_ID.get(-1 if p[0] is None else int(p[0]))
             if name is None:
                 return UNSUPPORTED
             self._after_ack.append(name)

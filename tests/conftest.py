@@ -39,7 +39,7 @@ def pytest_sessionstart(session):
     # pytest-xdist the controller compiles before it starts the workers, which then load them.
     if _is_worker(session.config):
         return
-    from clover_stsmc.cli import warm_kernels
+    from clover_stsmc.warmup import warm_kernels
     from clover_stsmc.config import Config
 
     warm_kernels(Config(), ["stsmc", "pid"], sitl=True)
