@@ -1,5 +1,5 @@
 """`clover-stsmc design --log FLIGHT.csv`: the inner loop and the position noise identified from a
-flight's own log, and the super-twisting law designed for them (issue 12, point 3).
+flight's own log, and the super-twisting law designed for them.
 
 From the FLY rows: the inner loop is fitted on the attitude PX4 reported (roll_rad, pitch_rad)
 against the node's own setpoints (roll_sp_rad, pitch_sp_rad), first order plus delay and second

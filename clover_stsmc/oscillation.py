@@ -1,4 +1,4 @@
-"""Oscillation as a first-class metric and a failsafe (issue 12, point 4). Pure, numpy, no I/O.
+"""Oscillation as a first-class metric and a failsafe. Pure, numpy, no I/O.
 
 Offline metrics take series of shape (K,) or (N, K) (N flights, K samples at a fixed step):
 

@@ -1,4 +1,4 @@
-"""Attitude step of the simulated PX4, measured as on the real one (issue 12): OFFBOARD over real
+"""Attitude step of the simulated PX4, measured as on the real one: OFFBOARD over real
 MAVLink, SET_ATTITUDE_TARGET at 100 Hz, ATTITUDE requested at 250 Hz, a 0.2 rad roll step and a
 0.2 rad pitch step from hover; reports t63, t90 and overshoot of each.
 

@@ -109,7 +109,7 @@ def table_tracking(Cs=(2.0, 0.5, 0.27, 0.2)):
 
 
 def table_spread():
-    print("\n### Over the real world's spread (issue 12 point 5): predicted u oscillation (m/s²), "
+    print("\n### Over the real world's spread: predicted u oscillation (m/s²), "
           "the paper's law (C = L = 2) against the shipped one (C = 0.5, lead 0.15 s)\n")
     print("| inner loop | noise x1 paper's | x1 shipped | x2 paper's | x2 shipped |")
     print("|---|---|---|---|---|")

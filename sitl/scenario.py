@@ -33,7 +33,7 @@ class Scenario:
     vision_feed_hz: float = 0.0
 
 
-# A simulator nobody said anything about is as dirty as a real PX4 SIH (issue 12): the node's field
+# A simulator nobody said anything about is as dirty as a real PX4 SIH: the node's field
 # failure showed only there. Scenario() itself stays the truth on the clover4 airframe, for the
 # tests that need it; this is what `clover-stsmc fly --sitl`, `clover-stsmc sitl` and a scenario
 # file without `airframe:` / `estimator:` get.
@@ -113,6 +113,8 @@ def load_scenario(path: str | Path | None) -> Scenario:
         width=cf.number("width", dc.width, 16, 4096, integer=True),
         height=cf.number("height", dc.height, 16, 4096, integer=True),
         raised_m=cf.number("raised_m", dc.raised_m, 0, 5),
+        placement=cf.choice("placement", dc.placement, ("floor", "ceiling")),
+        ceiling_m=cf.number("ceiling_m", dc.ceiling_m, 0.5, 100, lo_open=True),
     )
     map_path = cf.text("map", None)
     cam_info = cf.text("camera_info", None)

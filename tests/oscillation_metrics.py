@@ -1,4 +1,4 @@
-"""A flight log's oscillation metrics (issue 12), from clover_stsmc/oscillation.py's functions (the
+"""A flight log's oscillation metrics, from clover_stsmc/oscillation.py's functions (the
 same oscillation.summary the node's closing summary, the campaign and the fault matrix report):
 what tests/test_limit_cycle.py states its property with. Only the log reading lives here."""
 

@@ -1,4 +1,4 @@
-"""The campaign over the real world's spread (issue 12 point 5): each new draw does what it says
+"""The campaign over the real world's spread : each new draw does what it says
 in the flights (inner loop, estimator, link, wind), and the gain grid reaches the new controller
 parameters."""
 

@@ -2,7 +2,7 @@
 with one fault injected by the simulator, and checks the outcome written beside it. The table of
 what was observed prints at the end of the run (tests/conftest.py).
 
-Every row flies the dirty default (issue 12): the `sih` airframe, and PX4 publishing an estimate
+Every row flies the dirty default: the `sih` airframe, and PX4 publishing an estimate
 on LOCAL_POSITION_NED, not the truth. The node flies on the px4-sih estimate (`pose="mavlink"`, as
 a real Clover on EKF2) unless the camera is the point of the row (`pose="aruco"`, the sitl camera;
 PX4 still publishes its estimate, optical-flow there, see CAMERA). A bound on a deviation is scored on the

@@ -1,6 +1,5 @@
 """A Clover .txt map cannot name its ArUco dictionary: the node's `vision.dictionary` says it, and the
-simulated camera of a dry run must print the same markers, or the node sees none (issue 13's left-over:
-`fly --sitl --dictionary` did not reach the simulator's camera)."""
+simulated camera of a dry run must print the same markers, or the node sees none."""
 
 from dataclasses import replace
 from pathlib import Path

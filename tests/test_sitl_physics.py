@@ -156,7 +156,7 @@ def step_figures_of(af, axis=0, amp=0.2, rate_hz=250.0):
 
 @pytest.mark.parametrize("axis", [0, 1])
 def test_sih_attitude_step_matches_the_real_px4_sih(axis):
-    # Real PX4 v1.15.4 SIH (issue 12), over MAVLink: t63 0.19-0.20 s, t90 0.26 s, overshoot 8-10 %.
+    # Real PX4 v1.15.4 SIH, over MAVLink: t63 0.19-0.20 s, t90 0.26 s, overshoot 8-10 %.
     # Here the step starts exactly at the simulator's step; the real measurement's t0 was the
     # client's send time and ATTITUDE came at 175 Hz, which adds up to ~10 ms to its rise times.
     t63, t90, over = step_figures_of(load_airframe("sih"), axis)

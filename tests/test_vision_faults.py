@@ -1,4 +1,4 @@
-"""The vision faults a new user met on real photographs (issue 13, section 6), each on frames
+"""The vision faults a new user met on real photographs, each on frames
 rendered from a real map and decoded by OpenCV's detector."""
 
 import dataclasses

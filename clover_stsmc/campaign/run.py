@@ -236,7 +236,7 @@ def tune(rows: list[dict], tv_max: float, tilt_p95_max_deg: float = math.inf,
     With the flights (res), the one-standard-error rule (Hastie, Tibshirani and Friedman, The
     Elements of Statistical Learning, 7.10): of the points whose p95 is within one standard error
     of the best's, the calmest (lowest tilt-setpoint p95). The error is that of the difference of
-    the two p95s over the same drawn flights (a paired bootstrap): on issue 12's real-world
+    the two p95s over the same drawn flights (a paired bootstrap): on the real-world
     campaign it is 2.5-3.1 cm, larger than the 0.4-2.7 cm that separated C 1 from C 0.5, which
     tilted 0.9 deg more on both seeds (docs/campaigns.md)."""
     def within(x, bound):

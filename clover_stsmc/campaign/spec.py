@@ -25,7 +25,7 @@ PARAMS = {  # name: (default, low, high)
     "mass_scale": (1.0, 0.5, 2.0),
     "hover_error": (0.0, -0.5, 0.5),
     "loop_rate_hz": (100.0, 10.0, 250.0),  # the controller's; at most the physics' 250 Hz
-    # The real world's spread (issue 12). Each left out costs no draw, so older campaigns fly as before.
+    # The real world's spread. Each left out costs no draw, so older campaigns fly as before.
     "inner_t63_s": (0.0, 0.0, 0.5),  # the attitude step's t63; 0: PX4's default gains as they are
     "inner_overshoot": (0.0, 0.0, 0.5),  # its overshoot (0.1 = 10 %), with inner_t63_s
     "estimator_scale": (0.0, 0.0, 5.0),  # times PX4 SIH's estimate error (slow, white, delay); 0: truth

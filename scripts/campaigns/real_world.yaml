@@ -1,4 +1,4 @@
-# Issue 12 point 5: the real world's spread, on the simulated PX4 SIH quad.
+# The real world's spread, on the simulated PX4 SIH quad.
 #   clover-stsmc campaign scripts/campaigns/real_world.yaml --tune
 # The default helix (r 1 m, b 0.1 m/rad, w 0.5 rad/s, 30 s) flown 10 m up rather than 2 m: the
 # estimator's vertical error at twice SIH's figures is 1.6 m std, which at 2 m puts a vehicle that
