@@ -120,6 +120,34 @@ KEY_MEANINGS = {
     "vision.forward_to_px4": "send each camera pose to PX4 as VISION_POSITION_ESTIMATE",
 }
 
+# Flags whose help text is empty, by command and flag (or positional's dest): what they do.
+FLAG_MEANINGS = {
+    ("sim", "--scenario"): "the paper's Section VII helix",
+    ("sim", "--seed"): "the position noise's seed",
+    ("sim", "--no-figures"): "metrics only",
+    ("sim", "--quiet"): "no progress bar, no summary lines",
+    ("fly", "--controller"): "the position controller (default: the configuration's, else stsmc)",
+    ("fly", "--trajectory"): "the trajectory to fly (default helix)",
+    ("fly", "--radius-m"): "helix and circle radius, figure-eight half-width (default 1)",
+    ("fly", "--omega-rad-s"): "angular rate along the trajectory (default 0.5)",
+    ("fly", "--duration-s"): "how long the trajectory is flown (default 30)",
+    ("fly", "--quiet"): "no live status line and no transition lines; the closing summary still prints",
+    ("map generate", "--rows"): "rows of markers",
+    ("map generate", "--cols"): "markers per row",
+    ("map generate", "--first-id"): "the first marker's id",
+    ("map generate", "--dictionary"): "the ArUco dictionary the markers are printed in",
+    ("map convert", "src"): "the map to read (.txt or .yaml, or a shipped name)",
+    ("map convert", "out"): "the map to write: .yaml, or .txt for the Clover's format",
+    ("map check", "src"): "the map to check",
+    ("map render", "src"): "the map to render",
+    ("map render", "--dpi"): "the printable's resolution, 10..1200",
+    ("signing-key", "action"): "`new`: make a key",
+    ("signing-key", "path"): "the key file to write",
+    ("campaign", "--backend"): "`local`: a process pool; `ray`: a Ray cluster (`pip install 'clover-stsmc[ray]'`)",
+    ("campaign", "--quiet"): "no progress bar",
+    ("sitl", "--duration-s"): "stop after this long of simulated time (default: until Ctrl-C)",
+}
+
 # Allowed values the parse_* calls do not spell out.
 ALLOWED = {
     "control.gains": "a mapping of those keys",
@@ -196,7 +224,7 @@ def _fmt_value(v) -> str:
 
 # ---------------------------------------------------------------------------------------------
 # Commands
-def _flag_row(a: argparse.Action) -> list[str] | None:
+def _flag_row(a: argparse.Action, command: str = "") -> list[str] | None:
     if a.help == argparse.SUPPRESS or isinstance(a, argparse._HelpAction):
         return None
     if a.option_strings:
@@ -222,12 +250,14 @@ def _flag_row(a: argparse.Action) -> list[str] | None:
     else:
         default = f"`{_fmt_value(a.default)}`"
     required = " **required**" if a.required and a.option_strings else ""
-    help_ = (a.help or "").strip().replace("%%", "%")
+    help_ = (a.help or "").strip().replace("%%", "%") or FLAG_MEANINGS.get(
+        (command, a.option_strings[-1] if a.option_strings else a.dest), "")
     return [name, value, default, _cell(help_) + required]
 
 
-def _flag_table(parser: argparse.ArgumentParser) -> list[str]:
-    rows = [r for a in parser._actions if not isinstance(a, argparse._SubParsersAction) for r in [_flag_row(a)] if r]
+def _flag_table(parser: argparse.ArgumentParser, command: str = "") -> list[str]:
+    rows = [r for a in parser._actions if not isinstance(a, argparse._SubParsersAction)
+            for r in [_flag_row(a, command)] if r]
     if not rows:
         return ["(no flags of its own)", ""]
     out = ["| flag | value | default | what it does |", "| --- | --- | --- | --- |"]
@@ -262,11 +292,11 @@ def commands_section() -> str:
         if p.description and p.description != help_:
             out += ["", " ".join(p.description.split())]
         out += ["", "```text", _usage_line(p), "```", ""]
-        out += _flag_table(p)
+        out += _flag_table(p, name)
         for sub_name, sp, sub_help in _subparsers(p):
             out += [f"### `clover-stsmc {name} {sub_name}`", "", _cell(sub_help[:1].upper() + sub_help[1:]) + ".",
                     "", "```text", _usage_line(sp), "```", ""]
-            out += _flag_table(sp)
+            out += _flag_table(sp, f"{name} {sub_name}")
     return "\n".join(out).rstrip() + "\n"
 
 
