@@ -150,6 +150,14 @@ def test_every_relative_link_resolves():
     assert not broken, "\n".join(broken)
 
 
+def test_every_image_in_docs_is_shown_by_a_page():
+    # Figures move with their pages; one no page shows is a figure lost on the way.
+    shown = {_resolve(src, t) for src in [README, *_pages()] for t in _relative_links(src)}
+    images = [p for ext in ("png", "jpg", "svg") for p in DOCS.rglob(f"*.{ext}")]
+    unused = [str(p.relative_to(ROOT)) for p in images if p.resolve() not in shown]
+    assert not unused, f"images no page shows: {unused}"
+
+
 def test_the_link_checker_sees_a_broken_link(tmp_path):
     # The checks above must be able to fail: a page with a dead file link and a dead anchor.
     page = tmp_path / "p.md"
