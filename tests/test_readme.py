@@ -224,7 +224,7 @@ def _parse(command: str):
 
 
 def _command_pages():
-    return [DOCS / "tutorial.md", *_howtos()]
+    return [README, DOCS / "tutorial.md", *_howtos()]
 
 
 def test_the_tutorial_shows_its_commands():
