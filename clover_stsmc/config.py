@@ -22,6 +22,7 @@ from .control.pid import PidGains
 from .yamlio import Fields, load_yaml
 
 CONTROLLERS = ("stsmc", "pid")
+PLACEMENTS = ("floor", "ceiling")  # vision.placement, as the Clover's aruco.launch
 SMOOTHING = ("sat", "sign")
 GAIN_KEYS = ("lambda1", "lambda2", "lambda3", "k1", "k2", "eps_m", "boundary_m_s")
 
@@ -141,13 +142,29 @@ class VisionConfig:
     width: int = 320
     height: int = 240
     fps: float = 40.0
-    # base_link (FLU) -> camera optical, as the Clover's launch files: x y z yaw pitch roll
+    # base_link (FLU) -> camera optical, as the Clover's launch files: x y z yaw pitch roll. The
+    # default follows `placement`: looking down, or up at a ceiling (vision/camera.py).
     extrinsics: tuple = (0.05, 0.0, -0.07, -math.pi / 2, 0.0, math.pi)
+    # floor | ceiling: where the markers are. On a ceiling the map frame's z points down, as the
+    # Clover's placement: ceiling flips aruco_map; ceiling_height_m is the map's height above the
+    # floor (the node's NED origin stays on the floor, its heights above it).
+    placement: str = "floor"
+    ceiling_height_m: float | None = None
     known_tilt: str = "auto"  # auto | always | never
     max_reprojection_px: float = 2.0
     max_speed_mps: float = 5.0
     corner_refinement: str = "contour"
     forward_to_px4: bool = True  # VISION_POSITION_ESTIMATE, for PX4's own modes after a handover
+
+    def __post_init__(self):
+        # The Clover's mounting for the placement, where the other placement's default was left:
+        # a camera looking down cannot see a ceiling's markers, nor one looking up a floor's.
+        from .vision.camera import CLOVER_EXTRINSICS, CLOVER_EXTRINSICS_UP
+
+        want, other = ((CLOVER_EXTRINSICS_UP, CLOVER_EXTRINSICS) if self.placement == "ceiling"
+                       else (CLOVER_EXTRINSICS, CLOVER_EXTRINSICS_UP))
+        if tuple(self.extrinsics) == other:
+            object.__setattr__(self, "extrinsics", want)
 
 
 @dataclass(frozen=True)
@@ -179,7 +196,22 @@ def parse_vision(f: Fields) -> VisionConfig:
         max_speed_mps=f.number("max_speed_mps", d.max_speed_mps, 0.1, 50),
         corner_refinement=f.choice("corner_refinement", d.corner_refinement, ("contour", "subpix", "none", "apriltag")),
         forward_to_px4=f.boolean("forward_to_px4", d.forward_to_px4),
+        placement=f.choice("placement", d.placement, PLACEMENTS),
+        ceiling_height_m=(f.number("ceiling_height_m", 0.0, 0.5, 100.0, lo_open=True)
+                          if f.has("ceiling_height_m") else None),
     )
+    if cfg.placement == "ceiling" and cfg.ceiling_height_m is None:
+        f.fail("ceiling_height_m", "placement: ceiling needs the ceiling's height above the floor in metres "
+               "(e.g. ceiling_height_m: 3.0)")
+    from .vision.camera import optical_axis_down
+
+    down = optical_axis_down(tuple(float(v) for v in ext)) if f.has("extrinsics") else None
+    # A camera looking sideways (at markers on a wall) is either's; straight away from the markers, neither's.
+    if down is not None and (cfg.placement == "ceiling" and down > 0.5 or cfg.placement == "floor" and down < -0.5):
+        looks = "down" if down > 0.5 else "up"
+        f.fail("extrinsics", f"the camera looks {looks} but the markers are on the {cfg.placement}: point it "
+               f"{'up' if cfg.placement == 'ceiling' else 'down'} (omit extrinsics for the Clover's), or set "
+               f"placement to where the markers are")
     f.done()
     return cfg
 

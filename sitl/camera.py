@@ -1,4 +1,5 @@
-"""The synthetic downward camera: what the Clover's camera would see over the marker map.
+"""The synthetic downward camera: what the Clover's camera would see over the marker map (or, with
+``placement: ceiling``, the upward camera under a ceiling map).
 
 Each frame is rendered from the vehicle's true pose. The camera's distortion model is inverted
 once, at start: every sub-pixel (3x3 per pixel) gets its ideal ray. The floor's markers are drawn
@@ -19,7 +20,7 @@ import numpy as np
 
 from clover_stsmc._jit import njit
 from clover_stsmc.vision.camera import CameraInfo, Extrinsics, default_extrinsics
-from clover_stsmc.vision.maps import MarkerMap, get_dictionary
+from clover_stsmc.vision.maps import MarkerMap, get_dictionary, map_frame_in_ned
 
 ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FLOOR_LEVEL = 150.0
@@ -44,6 +45,10 @@ class CameraConfig:
     # pad over the map, so markers are in view before take-off. 0: a Clover on its legs, whose
     # camera a few cm above the floor sees no whole marker.
     raised_m: float = 0.0
+    # Markers on the floor (the camera looks down) or on a ceiling this high above the floor (the
+    # camera looks up; the map frame is the Clover's flipped one, vision.maps.map_frame_in_ned).
+    placement: str = "floor"
+    ceiling_m: float = 3.0
 
 
 @njit
@@ -82,7 +87,12 @@ class SyntheticCamera:
     def __init__(self, marker_map: MarkerMap, camera: CameraInfo, extrinsics: Extrinsics | None = None,
                  cfg: CameraConfig = CameraConfig(), seed: int = 0, supersample: int = SUPERSAMPLE):
         self.map, self.cam, self.cfg = marker_map, camera, cfg
-        self.ext = extrinsics or default_extrinsics()
+        self.ext = extrinsics or default_extrinsics(cfg.placement)
+        # The map frame in the simulator's NED, which is the node's when its vision.placement and
+        # ceiling_height_m say the same. In the map frame a ceiling is the floor's geometry (markers
+        # at z = 0 facing +z, the camera at z > 0 looking back at them), so only this changes.
+        R, o = map_frame_in_ned(cfg.placement, cfg.ceiling_m)
+        self._R_map_ned, self._o_ned = R.T.copy(), o
         self.rng = np.random.default_rng(seed)  # capture timing (jitter)
         self.noise_rng = np.random.default_rng([seed, 1])  # pixel noise, drawn by the render thread
         d = get_dictionary(marker_map.dictionary)
@@ -127,8 +137,8 @@ class SyntheticCamera:
     # ------------------------------------------------------------------ geometry
     def camera_pose(self, pos_ned_m, R_ned_body):
         """Camera centre and rotation (optical -> map) from the vehicle's NED pose."""
-        R_mb = ENU_NED @ np.asarray(R_ned_body)
-        p_map = ENU_NED @ np.asarray(pos_ned_m, dtype=float)
+        R_mb = self._R_map_ned @ np.asarray(R_ned_body)
+        p_map = self._R_map_ned @ (np.asarray(pos_ned_m, dtype=float) - self._o_ned)
         return p_map + R_mb @ self.ext.t_body_m, R_mb @ self.ext.R_body_cam
 
     def _planes(self, cfg: CameraConfig):
@@ -428,5 +438,6 @@ def make_camera_server(map_path: str, camera_info: str | None, cfg: CameraConfig
     lo, hi = camera.map.bounds_m()
     # The first frame compiles the renderer and draws the floor texture (seconds on a fresh
     # install): pay it before serving, not in flight.
-    camera.render([(lo[1] + hi[1]) / 2, (lo[0] + hi[0]) / 2, -1.5], np.eye(3))
+    centre = np.linalg.inv(camera._R_map_ned) @ [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 1.5] + camera._o_ned
+    camera.render(centre, np.eye(3))
     return CameraServer(camera, port=port)

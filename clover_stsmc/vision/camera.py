@@ -7,7 +7,8 @@ top-left pixel.
 
 Extrinsics are given as the Clover's static transform base_link -> camera optical frame
 (x y z yaw pitch roll; base_link is ROS FLU body, optical is x right, y down, z out of the lens).
-Default: facing down, cable backward, ``0.05 0 -0.07 -pi/2 0 pi``.
+Default: facing down, cable backward, ``0.05 0 -0.07 -pi/2 0 pi``; for markers on the ceiling,
+facing up, cable backward, ``0.05 0 0.07 pi/2 0 0`` (main_camera.launch's direction_z: up).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from .maps import rot_zyx
 MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
 CALIBRATION_DIR = Path(__file__).resolve().parents[2] / "calibration"
 CLOVER_EXTRINSICS = (0.05, 0.0, -0.07, -math.pi / 2, 0.0, math.pi)
+CLOVER_EXTRINSICS_UP = (0.05, 0.0, 0.07, math.pi / 2, 0.0, 0.0)
 FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
 
 
@@ -175,5 +177,16 @@ class Extrinsics:
         return Extrinsics(FLU_TO_FRD @ R_flu, FLU_TO_FRD @ np.array([x, y, z]))
 
 
-def default_extrinsics() -> Extrinsics:
-    return Extrinsics.from_clover(*CLOVER_EXTRINSICS)
+def clover_extrinsics(placement: str = "floor") -> tuple:
+    """The Clover's camera mounting for markers on the floor (looking down) or the ceiling (up)."""
+    return CLOVER_EXTRINSICS_UP if placement == "ceiling" else CLOVER_EXTRINSICS
+
+
+def optical_axis_down(extrinsics: tuple) -> float:
+    """The down component (body FRD) of where a base_link -> optical transform points the lens:
+    near +1 looking down at a floor, near -1 looking up at a ceiling."""
+    return float(Extrinsics.from_clover(*extrinsics).R_body_cam[2, 2])
+
+
+def default_extrinsics(placement: str = "floor") -> Extrinsics:
+    return Extrinsics.from_clover(*clover_extrinsics(placement))

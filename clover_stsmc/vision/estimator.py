@@ -23,11 +23,11 @@ import numpy as np
 from ..errors import UserError
 from . import kernels as VK
 from .camera import CameraInfo, Extrinsics, default_extrinsics
-from .maps import MarkerMap, get_dictionary
+from .maps import MarkerMap, get_dictionary, map_frame_in_ned
 
 log = logging.getLogger(__name__)
 
-ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # its own inverse
+ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # a floor map's; its own inverse
 REFINEMENTS = {"none": 0, "subpix": 1, "contour": 2, "apriltag": 3}
 # Tried on frames that show no map marker, to tell a user whose map names the wrong dictionary
 # (a Clover .txt map cannot name one): the largest of each family, since the smaller ones of a
@@ -228,9 +228,16 @@ def _rodrigues(rvec) -> np.ndarray:
 
 class PoseEstimator:
     def __init__(self, marker_map: MarkerMap, camera: CameraInfo, extrinsics: Extrinsics | None = None,
-                 detector: DetectorConfig = DetectorConfig(), cfg: EstimatorConfig = EstimatorConfig()):
+                 detector: DetectorConfig = DetectorConfig(), cfg: EstimatorConfig = EstimatorConfig(),
+                 placement: str = "floor", ceiling_height_m: float = 0.0):
+        """`placement`: the markers on the floor or on the ceiling (the map frame's z then points
+        down, as the Clover's; maps.map_frame_in_ned), `ceiling_height_m` the ceiling map's height
+        above the floor NED's origin lies on."""
         self.map, self.cam, self.cfg = marker_map, camera, cfg
-        self.ext = extrinsics or default_extrinsics()
+        self.placement = placement
+        self._R_ned_map, self._o_ned = map_frame_in_ned(placement, ceiling_height_m)
+        self._R_map_ned = np.ascontiguousarray(self._R_ned_map.T)
+        self.ext = extrinsics or default_extrinsics(placement)
         self._t_body = np.ascontiguousarray(self.ext.t_body_m, dtype=np.float64).reshape(3)
         self.detector_cfg = detector
         self.detector = make_detector(camera.width, marker_map.dictionary, detector)
@@ -285,6 +292,8 @@ class PoseEstimator:
         pose's height halves the detector's cost (three windows are for not knowing the scale)."""
         if not self.detector_cfg.track_window or self.last is None:
             return None
+        # The distance to the markers' plane: the map's z points away from the markers, up from a
+        # floor and down from a ceiling, so it is the same difference for both.
         height = float(self.last.pos_map_m[2] - self.floor_z_m)
         if height < 0.3:
             return None
@@ -572,12 +581,12 @@ class PoseEstimator:
 
     def _tilt_gap(self, R_cm, tilt_rad) -> float:
         R_mb, _ = self._body_from_R(R_cm, np.zeros(3))
-        z_ned = (ENU_NED @ R_mb)[2]  # last row: the body axes' down components
+        z_ned = (self._R_ned_map @ R_mb)[2]  # last row: the body axes' down components
         want = rot_ned(tilt_rad[0], tilt_rad[1], 0.0)[2]
         return float(np.linalg.norm(z_ned - want))
 
     def _camera_from_body(self, yaw: float, p_map, tilt_rad):
-        R_mb = ENU_NED @ rot_ned(tilt_rad[0], tilt_rad[1], yaw)
+        R_mb = self._R_map_ned @ rot_ned(tilt_rad[0], tilt_rad[1], yaw)
         R_mc = R_mb @ self.ext.R_body_cam
         C = np.asarray(p_map) + R_mb @ self.ext.t_body_m
         R_cm = np.ascontiguousarray(R_mc.T)
@@ -586,11 +595,11 @@ class PoseEstimator:
     def _known_tilt(self, o, i, R_cm, t, tilt_rad):
         """Gauss-Newton over (yaw, x, y, z) with roll and pitch held at PX4's."""
         R_mb, p = self._body_from_R(R_cm, t)
-        R_ned = ENU_NED @ R_mb
+        R_ned = self._R_ned_map @ R_mb
         x = np.array([math.atan2(R_ned[1, 0], R_ned[0, 0]), *p])
 
         def resid(v):
-            R_mb_ = ENU_NED @ rot_ned(tilt_rad[0], tilt_rad[1], v[0])
+            R_mb_ = self._R_map_ned @ rot_ned(tilt_rad[0], tilt_rad[1], v[0])
             R_cm = (R_mb_ @ self.ext.R_body_cam).T
             C = v[1:] + R_mb_ @ self.ext.t_body_m
             pc = (o - C) @ R_cm.T
@@ -621,4 +630,7 @@ class PoseEstimator:
         R_mb, p_map = self._body_from_R(R_cm, tvec)
         std = VK.position_std(pc, img, R_cm, R_mb, self._t_body, float(self.cam.K[0, 0]), bool(known),
                               float(self.cfg.corner_noise_px), self.cfg.marker_shrink_px_320 * self.cam.width / 320.0)
-        return VisionPose(t_s, p_map, R_mb, ENU_NED @ p_map, ENU_NED @ R_mb, n, ids, err_px, std, known)
+        # std: kernels.position_std gives the map's (y, x, z) spreads as N, E, D; a ceiling map's
+        # axes differ from a floor's only in sign, which a 1-sigma figure does not carry.
+        return VisionPose(t_s, p_map, R_mb, self._R_ned_map @ p_map + self._o_ned, self._R_ned_map @ R_mb, n, ids,
+                          err_px, std, known)

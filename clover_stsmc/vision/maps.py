@@ -1,7 +1,7 @@
 """ArUco marker maps: our YAML format and the Clover's text maps, strictly validated.
 
-Map frame (the Clover's ``aruco_map``): x to the map's right, y to its top, z up out of the
-floor, metres. A marker's pose is (x, y, z, yaw, pitch, roll) with R = Rz(yaw) Ry(pitch) Rx(roll)
+Map frame (the Clover's ``aruco_map``): x to the map's right, y to its top, z out of the
+markers' plane (up out of a floor; down out of a ceiling, see map_frame_in_ned), metres. A marker's pose is (x, y, z, yaw, pitch, roll) with R = Rz(yaw) Ry(pitch) Rx(roll)
 (extrinsic Z, Y, X, as ROS's setRPY); in its own frame (x right, y up, z out of the face) its
 corners are (-h, +h), (+h, +h), (+h, -h), (-h, -h): top-left first, clockwise, which is the
 order OpenCV's detector returns them in.
@@ -53,6 +53,26 @@ def rot_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
         [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
         [-sp, cp * sr, cp * cr],
     ])
+
+
+PLACEMENTS = ("floor", "ceiling")
+# The map frame's axes in NED. On the floor the map's x is east and its y north (z up). On the
+# ceiling the Clover snaps aruco_map to its map_flipped frame (clover.launch:
+# `static_transform_publisher 0 0 0 3.1415926 3.1415926 0 map map_flipped`, yaw pi then pitch pi:
+# a half turn about x), so x stays east, y points south and z down, out of the ceiling's markers
+# towards the room.
+_R_NED_MAP = {"floor": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
+              "ceiling": np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])}
+
+
+def map_frame_in_ned(placement: str = "floor", ceiling_height_m: float = 0.0) -> tuple:
+    """(R (3, 3), origin (3,)): NED = R @ p_map + origin. The NED origin is on the floor under the
+    map's origin in both cases, so a ceiling map's origin lies ceiling_height_m above it and the
+    node's heights stay heights above the floor, as over a floor map."""
+    if placement not in _R_NED_MAP:
+        raise ValueError(f"placement must be one of {', '.join(PLACEMENTS)}, got {placement!r}")
+    origin = np.zeros(3) if placement == "floor" else np.array([0.0, 0.0, -float(ceiling_height_m)])
+    return _R_NED_MAP[placement].copy(), origin
 
 
 @dataclass(frozen=True)
