@@ -24,6 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from ..geometry import quat_yaw_np
+from ..vision.build import build_estimator  # noqa: F401 - its old home; callers import it from here too
 
 
 @dataclass(frozen=True)
@@ -405,23 +406,6 @@ class ArucoPose:
             self._stop.set()
             self._thread.join(timeout=2.0)
         self.capture.close()
-
-
-def build_estimator(vc):
-    """The PoseEstimator the configuration describes: map, calibration, extrinsics, detector."""
-    from ..errors import UserError
-    from ..vision.camera import Extrinsics, clover_camera, load_camera_info
-    from ..vision.estimator import DetectorConfig, EstimatorConfig, PoseEstimator
-    from ..vision.maps import load_map
-
-    if vc.map is None:
-        raise UserError("--pose aruco needs a marker map: --map aruco.yaml (or a Clover map.txt, or 'cmit')")
-    marker_map = load_map(vc.map, vc.dictionary)
-    cam = load_camera_info(vc.camera_info) if vc.camera_info else clover_camera(vc.width, vc.height)
-    return PoseEstimator(marker_map, cam, Extrinsics.from_clover(*vc.extrinsics),
-                         DetectorConfig(corner_refinement=vc.corner_refinement),
-                         EstimatorConfig(known_tilt=vc.known_tilt, max_reprojection_px=vc.max_reprojection_px,
-                                         max_speed_mps=vc.max_speed_mps))
 
 
 def build_aruco_pose(vision_cfg, link, clock, camera_spec: str | None = None, threaded: bool = False) -> ArucoPose:

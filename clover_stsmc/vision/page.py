@@ -525,7 +525,7 @@ def once(vision_cfg, image_path: str) -> int:
     import cv2
     from pathlib import Path
 
-    from ..node.pose import build_estimator
+    from .build import build_estimator
     from .capture import read_image
 
     p = Path(image_path)
@@ -550,25 +550,37 @@ def once(vision_cfg, image_path: str) -> int:
 
 def run(vision_cfg, http: str | None, duration_s: float | None = None, quiet: bool = False) -> int:
     """Frames from the camera through the estimator, to the page and (once a second) stdout."""
+    import cv2
+
     from ..clock import MonotonicClock
-    from ..node.pose import build_aruco_pose
+    from .build import build_estimator, fit_frame, open_camera
     from .capture import FolderCapture
 
+    # Detection on one thread, as in flight (node/pose.py's ArucoPose): OpenCV's pool bought no time.
+    cv2.setNumThreads(1)
     clock = MonotonicClock()
     srv = PageServer(http) if http else None
-    aruco = None
+    capture = None
     try:
-        aruco = build_aruco_pose(vision_cfg, None, clock)
-        if isinstance(aruco.capture, FolderCapture):
-            aruco.capture.loop = True  # a folder plays again and again on the page
-        page = aruco.page = srv.page if srv is not None else LivePage()  # without --http: the lines below
+        est = build_estimator(vision_cfg)
+        capture = open_camera(vision_cfg, clock, est)
+        if isinstance(capture, FolderCapture):
+            capture.loop = True  # a folder plays again and again on the page
+        page = srv.page if srv is not None else LivePage()  # without --http: the lines below
         if srv is not None:
             print(f"camera page: {srv.url} (pose: {srv.url}pose.json)", flush=True)
         t_end = None if duration_s is None else clock.now() + duration_s
         next_print = clock.now() + 1.0
+        fitted = False
         while t_end is None or clock.now() < t_end:
-            aruco.poll(clock.now())
-            if getattr(aruco.capture, "ended", False) and srv is None:
+            frames = capture.poll(clock.now())
+            if frames:
+                f = frames[-1]  # the newest: an old frame is worth less than the time it costs
+                if not fitted:
+                    fit_frame(vision_cfg, est, f.image)
+                    fitted = True
+                page.offer(f, est.estimate(f.image, f.t_s), est)
+            if getattr(capture, "ended", False) and srv is None:
                 break
             if not quiet and clock.now() >= next_print:
                 next_print += 1.0
@@ -577,8 +589,8 @@ def run(vision_cfg, http: str | None, duration_s: float | None = None, quiet: bo
     except KeyboardInterrupt:
         print("", file=sys.stderr)
     finally:
-        if aruco is not None:
-            aruco.close()
+        if capture is not None:
+            capture.close()
         if srv is not None:
             srv.close()
     return 0
