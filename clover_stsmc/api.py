@@ -11,13 +11,18 @@ The node's loop (node/flight.py: its state machine, failsafes, flight log, Ctrl-
 background thread from the first navigate(auto_arm=True) on; the script only moves its reference
 (api_trajectory.LiveReference). Frames:
 
-    aruco_map, map: x = map right (east), y = map up (north), z up, from the map's origin (with
-                    PX4's own local position as the pose: PX4's local origin). NED = (y, x, -z).
+    aruco_map:      the marker map's: x = map right, y = map up, z out of the markers (up from a
+                    floor: NED = (y, x, -z); down from a ceiling, vision.placement: ceiling, as the
+                    Clover flips it: NED = (-y, x, z - ceiling_height_m)), from the map's origin.
+    aruco_N:        marker N's frame, from the map file (its centre; x right, y up, z out of its
+                    face): usable whether or not the camera sees marker N.
+    map:            PX4's local frame in ENU (x east, y north, z up): aruco_map on a floor map.
     ned:            the node's own frame, PX4's local NED.
     body:           relative to the vehicle now: x forward, y left, z up (at its heading).
     navigate_target: as body, but from the current navigate target (a move relative to the last one).
 
-Yaw in telemetry: aruco_map/map yaw is from the map's x axis counter-clockwise, = pi/2 - yaw_ned.
+Yaw in telemetry: in aruco_map, map and aruco_N, from the frame's x axis towards its y (on a floor
+map pi/2 - yaw_ned).
 """
 
 from __future__ import annotations
@@ -38,9 +43,9 @@ from .api_trajectory import LiveReference
 from .config import Config, load_config
 from .errors import UserError
 from .node import flight as F
-from .node.mission import FlightPlan, Mission, map_to_ned, ned_to_map
+from .node.mission import FlightPlan, Mission
 
-FRAMES = ("aruco_map", "map", "ned", "body", "navigate_target")
+FRAMES = ("aruco_map", "map", "ned", "body", "navigate_target")  # and aruco_N, a marker of the map
 NAVIGATE_ACCEL_MPS2 = 1.0
 SET_POSITION_SPEED_MPS, SET_POSITION_ACCEL_MPS2 = 2.0, 2.0  # set_position: a jump, smoothed only enough to fly
 MIN_TAKEOFF_M = 0.3
@@ -71,6 +76,55 @@ class _ApiMission(Mission):
         return "the script's references (clover_stsmc.api)"
 
 
+def marker_frame_id(frame_id) -> int | None:
+    """N for 'aruco_N' (the Clover's marker frames), else None."""
+    if isinstance(frame_id, str) and frame_id.startswith("aruco_") and frame_id[6:].isdigit():
+        return int(frame_id[6:])
+    return None
+
+
+def frame_in_ned(frame_id: str, vision, marker_map=None, map_offset_ned_m=None):
+    """(R (3, 3), origin (3,)) of a map-fixed frame in the node's NED: NED = R @ p + origin; None for
+    a frame that moves with the vehicle (body, navigate_target) or is NED itself.
+
+    aruco_map is the marker map's frame where the markers are (vision.placement; the ceiling's is
+    the Clover's flipped one, vision/maps.py), less the offset the camera's alignment put between it
+    and the node's frame (the pose's map_offset_ned_m). aruco_N is marker N's pose in that map, as the
+    Clover's aruco_map node publishes it (its x y z and yaw pitch roll: Rz Ry Rx), from the file,
+    never from a detection. map is PX4's local frame in ENU."""
+    from .vision.maps import map_frame_in_ned
+
+    if frame_id == "map":
+        return map_frame_in_ned("floor")
+    n = marker_frame_id(frame_id)
+    if frame_id != "aruco_map" and n is None:
+        return None
+    R, o = map_frame_in_ned(vision.placement, vision.ceiling_height_m or 0.0)
+    if map_offset_ned_m is not None:
+        o = o - np.asarray(map_offset_ned_m, dtype=float)
+    if n is None:
+        return R, o
+    k = marker_map.index(n)
+    if k is None:
+        ids = marker_map.ids
+        raise UserError(f"frame_id {frame_id!r}: marker {n} is not in the map {marker_map.source} "
+                        f"({len(ids)} markers, ids {ids.min()}..{ids.max()})")
+    m = marker_map.markers[k]
+    return R @ m.rotation(), R @ np.asarray(m.xyz_m, dtype=float) + o
+
+
+def yaw_in_frame(R_ned_frame, yaw_ned: float) -> float:
+    """The heading in a frame: from its x axis towards its y, of the body's forward axis."""
+    f = np.asarray(R_ned_frame).T @ [math.cos(yaw_ned), math.sin(yaw_ned), 0.0]
+    return math.atan2(f[1], f[0])
+
+
+def yaw_from_frame(R_ned_frame, yaw: float) -> float:
+    """The NED heading of forward pointing `yaw` from a frame's x axis towards its y."""
+    f = np.asarray(R_ned_frame) @ [math.cos(yaw), math.sin(yaw), 0.0]
+    return math.atan2(f[1], f[0])
+
+
 class ApiNode(F.Node):
     """The node with the script's live reference in place of a mission's trajectory."""
 
@@ -87,9 +141,21 @@ class ApiNode(F.Node):
         up = max(MIN_TAKEOFF_M, float(home[2] - self.first_target[2]))
         self.mission = replace(self.mission, altitude_m=up)
         super()._setup_flight(now)
+        self._script_plan()
+
+    def _script_plan(self):
+        """The take-off the node planned, then the script's live reference instead of its trajectory."""
         top = self.plan.takeoff.sample(self.plan.takeoff.duration_s).pos_m
         self.reference.reset(top)
         self.plan = FlightPlan(self.plan.home_ned_m, self.plan.takeoff, self.plan.takeoff_s, self.reference, math.inf)
+
+    def _anchor_take_off(self, reset_observer: bool = False):
+        # The node plans the take-off again from the latest pose until lift-off, from the mission:
+        # the script's reference goes back in after it, or the flight would hover out the mission.
+        before = self.plan
+        super()._anchor_take_off(reset_observer)
+        if self.plan is not before:
+            self._script_plan()
 
     def _s_fly(self, now: float):
         if self.land_requested:
@@ -267,11 +333,31 @@ class Clover:
         t = self._snapshot()
         return t[0], t[2]
 
+    def _marker_map(self):
+        """The map the aruco_N frames come from: the configuration's (the dry run's cmit without one)."""
+        if getattr(self, "_map", None) is None:
+            from .vision.maps import load_map
+
+            path = self.cfg.vision.map or ("cmit" if self.sitl is not None else None)
+            if path is None:
+                raise UserError("frame_id aruco_N is marker N of the map: give the map (vision.map in the "
+                                "configuration, or config=...)")
+            self._map = load_map(path, self.cfg.vision.dictionary)
+        return self._map
+
+    def _frame(self, frame_id: str):
+        """frame_in_ned for this flight's map and camera alignment; a frame not known: one line."""
+        if frame_id not in FRAMES and marker_frame_id(frame_id) is None:
+            raise UserError(f"frame_id {frame_id!r} is not one of {', '.join(FRAMES)} or aruco_N (a marker of "
+                            f"the map)")
+        offset = getattr(self.pose, "map_offset_ned_m", None)
+        return frame_in_ned(frame_id, self.cfg.vision, self._marker_map() if marker_frame_id(frame_id) is not None
+                            else None, offset)
+
     def _to_ned(self, x, y, z, frame_id: str) -> np.ndarray:
-        if frame_id not in FRAMES:
-            raise UserError(f"frame_id {frame_id!r} is not one of {', '.join(FRAMES)}")
-        if frame_id in ("aruco_map", "map"):
-            return map_to_ned([x, y, z])
+        fixed = self._frame(frame_id)
+        if fixed is not None:
+            return fixed[0] @ np.array([x, y, z], dtype=float) + fixed[1]
         if frame_id == "ned":
             return np.array([x, y, z], dtype=float)
         pos, yaw = self._pos_yaw_ned()
@@ -287,8 +373,9 @@ class Clover:
             raise UserError(f"yaw is an angle in radians or NaN (keep the heading), got {yaw!r}")
         if math.isnan(yaw):
             return
-        if frame_id in ("aruco_map", "map"):
-            ned = math.pi / 2 - yaw
+        fixed = self._frame(frame_id)
+        if fixed is not None:
+            ned = yaw_from_frame(fixed[0], yaw)
         elif frame_id == "ned":
             ned = float(yaw)
         else:
@@ -296,12 +383,13 @@ class Clover:
             ned = now - yaw  # FLU: positive to the left, anticlockwise from above
         self.node.yaw_sp_rad = math.atan2(math.sin(ned), math.cos(ned))
 
-    def _from_ned(self, p, frame_id: str) -> np.ndarray:
-        if frame_id in ("aruco_map", "map"):
-            return ned_to_map(p)
+    def _from_ned(self, p, frame_id: str, velocity: bool = False) -> np.ndarray:
+        fixed = self._frame(frame_id) if frame_id not in ("body", "navigate_target") else None
+        if fixed is not None:
+            return fixed[0].T @ (np.asarray(p, float) - (0.0 if velocity else fixed[1]))
         if frame_id == "ned":
             return np.asarray(p, float)
-        raise UserError(f"get_telemetry's frame_id is one of aruco_map, map, ned; got {frame_id!r}")
+        raise UserError(f"get_telemetry's frame_id is one of aruco_map, map, ned, aruco_N; got {frame_id!r}")
 
     # ------------------------------------------------------------------ telemetry
     def _snapshot(self):
@@ -337,10 +425,11 @@ class Clover:
         return f" (system {ts})" if ts else ""
 
     def get_telemetry(self, frame_id: str = "aruco_map") -> Telemetry:
+        p = self._from_ned(np.zeros(3), frame_id)  # the frame_id's one-line error before any wait
         pos, vel, yaw, armed, mode, state = self._snapshot()
-        p, v = self._from_ned(pos, frame_id), self._from_ned(vel, frame_id)
+        p, v = self._from_ned(pos, frame_id), self._from_ned(vel, frame_id, velocity=True)
         if frame_id != "ned":
-            yaw = math.atan2(math.cos(yaw), math.sin(yaw))  # pi/2 - yaw, wrapped
+            yaw = yaw_in_frame(self._frame(frame_id)[0], yaw)
         return Telemetry(frame_id, *map(float, p), *map(float, v), float(yaw), bool(armed), str(mode), state)
 
     # ------------------------------------------------------------------ the verbs
