@@ -131,11 +131,13 @@ def _add_fly(sub):
     p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (chmod 600); unsigned traffic is refused")
     p.add_argument("--target-system", type=bounded(int, 1, 255), default=None, help="PX4 system id to fly")
     p.add_argument("--pose", choices=["mavlink", "sitl", "aruco"], default=None,
-                   help="position source (default mavlink; sitl with --sitl)")
+                   help="position source (default mavlink; aruco with --map; with --sitl: mavlink on a PX4-like "
+                        "estimate, sitl on --estimator truth)")
     p.add_argument("--map", default=None, help="--pose aruco: marker map (.yaml, Clover .txt, or shipped: map, cmit)")
     p.add_argument("--dictionary", default=None, help="--map: ArUco dictionary of a Clover .txt map, which cannot "
                                                       "name it (default DICT_4X4_250; a .yaml map names its own)")
-    p.add_argument("--camera", default=None, help="--pose aruco: /dev/video0, gst:PIPELINE, video file, image folder")
+    p.add_argument("--camera", default=None, help="--pose aruco: /dev/video0, gst:PIPELINE, video file, image folder, "
+                                                  "sitl:HOST:PORT (a simulator's camera)")
     p.add_argument("--camera-info", default=None, help="--pose aruco: ROS camera_info YAML (default Clover 4.2)")
     p.add_argument("--http", default=None, metavar="HOST:PORT",
                    help="--pose aruco: serve the live camera page here during the flight (as clover-stsmc vision)")
@@ -151,9 +153,10 @@ def _add_fly(sub):
     p.add_argument("--sitl", action="store_true", help="dry run: start the simulated PX4 and fly against it")
     p.add_argument("--sitl-scenario", default=None, help="simulator scenario YAML for --sitl")
     p.add_argument("--estimator", default=None,
-                   help="--sitl: truth, px4-sih, optical-flow or vision: what the simulated PX4's LOCAL_POSITION_NED "
-                        "carries (default px4-sih, an EKF2-like estimate, flown with --pose mavlink; truth: the clean "
-                        "simulator, flown on --pose sitl)")
+                   help="--sitl: truth, px4-sih, optical-flow or vision: what the simulated PX4's EKF2 has and "
+                        "publishes (default px4-sih, an EKF2 on GPS and baro, flown with --pose mavlink; with --pose "
+                        "aruco optical-flow, a Clover's flow and rangefinder; vision: EKF2 on vision alone, no "
+                        "position until the camera feeds it; truth: the clean simulator, flown on --pose sitl)")
     p.add_argument("--airframe", default=None, help="--sitl: simulated airframe (default sih, PX4 SIH's quad; clover4, "
                                                     "or a YAML)")
     p.add_argument("--paper-disturbance", action="store_true", help="--sitl: add the paper's (0.6, 0.4, 0.2) sin t")
