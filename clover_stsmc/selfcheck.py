@@ -806,7 +806,8 @@ class _VisionSampler:
             # The camera's own tilt is what is checked: never PX4's in its place.
             self.est = PoseEstimator(marker_map, cam, ext, DetectorConfig(corner_refinement=vc.corner_refinement),
                                      EstimatorConfig(known_tilt="never", max_reprojection_px=vc.max_reprojection_px,
-                                                     max_speed_mps=vc.max_speed_mps))
+                                                     max_speed_mps=vc.max_speed_mps),
+                                     placement=vc.placement, ceiling_height_m=vc.ceiling_height_m or 0.0)
         try:
             self.capture = open_capture(camera_spec, clock, vc.fps, cam.width, cam.height)
         except UserError as exc:

@@ -140,3 +140,31 @@ def test_a_lockstep_hover_under_a_ceiling_map_flies_and_lands(tmp_path):
     # what PX4 received is the true position in its own NED: the flip and the ceiling's height are right
     assert ev["rate_hz"] == pytest.approx(40, abs=2) and ev["mean_error_m"] < 0.01 and ev["rejected"] == 0
     assert res.truth_rms_error_m < 0.03
+
+
+def test_the_selfcheck_reads_a_ceiling_camera_upright(tmp_path):
+    """Its camera check solves the frames with the configuration's placement: a ceiling's pose is
+    upright where PX4 says the vehicle is, not turned over."""
+    import time
+
+    import cv2
+
+    from clover_stsmc.clock import MonotonicClock
+    from clover_stsmc.selfcheck import _VisionSampler
+
+    pos = np.array([*UNDER_MIDDLE_NED, -1.2])
+    cam = ceiling_camera()
+    for k in range(3):
+        cv2.imwrite(str(tmp_path / f"f{k}.png"), cam.render(pos + [0.01 * k, 0, 0], np.eye(3)))
+    vc = VisionConfig(map="cmit", placement="ceiling", ceiling_height_m=CEILING_M)
+    clock = MonotonicClock()
+    s = _VisionSampler(vc, str(tmp_path), CMIT, None, clock)
+    deadline = time.monotonic() + 5.0
+    while len(s.sample.poses) < 2 and time.monotonic() < deadline:
+        s.poll(clock.now())
+        time.sleep(0.01)
+    s.capture.close()
+    assert s.sample.poses, s.sample.reasons
+    p, rpy, _, _ = s.sample.poses[-1]
+    assert np.linalg.norm(np.subtract(p, pos)) < 0.05 and max(abs(rpy[0]), abs(rpy[1])) < 0.02, (p, rpy)
+    assert "upward" in s.sample.optical_axis
