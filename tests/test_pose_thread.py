@@ -141,6 +141,9 @@ def test_px4s_position_stands_in_until_the_first_vision_pose_then_goes_undecoded
     try:
         def pump(t_s):
             tx.mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 1, 0, M.MAV_STATE_STANDBY)
+            # EKF2 says it has a position (attitude, velocities, relative horizontal, vertical): a
+            # stand-in is taken only then
+            tx.mav.estimator_status_send(int(t_s * 1e6), 1 | 2 | 4 | 8 | 32, 0.1, 0.1, 0.1, 0.0, 0.0, 0.0, 0.05, 0.05)
             tx.mav.local_position_ned_send(int(t_s * 1000), 0.5, 0.5, -0.125, 0.0, 0.0, 0.0)
             deadline = time.monotonic() + 5.0
             while link.tel.local_pos_ned_m != (0.5, 0.5, -0.125) and time.monotonic() < deadline:

@@ -19,6 +19,7 @@ import logging
 import math
 import signal
 import threading
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -77,6 +78,8 @@ TOUCHDOWN_RANGE_M = 0.05  # the rangefinder this close to its minimum: on the gr
 # value is not the only garbage). A Clover flies indoors at a few m/s; PX4 caps 12 m/s horizontally.
 DIVERGED_DISTANCE_M = 100.0
 DIVERGED_SPEED_XY_MPS, DIVERGED_SPEED_Z_MPS = 15.0, 8.0
+DIVERGED_FOR_S = 0.3
+SIGNAL_REPEAT_S = 0.5  # a second Ctrl-C within this is the first one again
 # How long the pre-flight waits for EKF2 to have a position before it refuses; and how long an
 # OFFBOARD left over from the last flight is watched for another writer's setpoints.
 PX4_POSITION_WAIT_S = 10.0
@@ -192,6 +195,8 @@ class Node:
         self._switch_said = False
         self._switch_height_m = None
         self.ground_range_m = math.nan  # the rangefinder on the ground at arming: touchdown's reading
+        self._signal_t = -math.inf
+        self._fast_since = None  # when the observer's speed went beyond the limits (_check_estimate)
         self._held_thrust = math.nan  # the law's thrust setpoints' vertical part, averaged (_descent_hover)
 
     # ------------------------------------------------------------------ bookkeeping
@@ -280,7 +285,12 @@ class Node:
         if threading.current_thread() is not threading.main_thread():
             return None
         def on_signal(signum, frame):
-            self.interrupts += 1
+            # One stop, however many copies of it arrive: `timeout -s TERM` sends its child the
+            # signal it got itself, and a group's SIGTERM reaches timeout and the node both.
+            t = time.monotonic()
+            if t - self._signal_t >= SIGNAL_REPEAT_S:
+                self.interrupts += 1
+            self._signal_t = t
         return {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def _restore_signals(self, handlers):
@@ -876,7 +886,7 @@ class Node:
             # over now instead (the caller's handler streams a level descent into AUTO.LAND).
             raise FloatingPointError(f"the controller gave a non-finite setpoint (thrust {thrust}, estimate "
                                      f"{np.round(est.pos_m[0], 3).tolist()} m)")
-        self._check_estimate(est)
+        self._check_estimate(est, now)
         self._send(now, out.q[0], thrust)
         if self.state in OWNING and self._flight_time(now) > 0.0 and not frozen:
             qx, qy = float(out.q[0][1]), float(out.q[0][2])
@@ -890,13 +900,20 @@ class Node:
             self.errors_m.append(math.dist(given, ref_pos))
         self._log_control(ref_pos, ref_s, out, thrust)
 
-    def _check_estimate(self, est):
-        """An observer state no vehicle can be in is a fault: raised before its setpoint goes out."""
+    def _check_estimate(self, est, now: float):
+        """An observer state no vehicle can be in is a fault: raised before its setpoint goes out.
+        A speed beyond the limits must last DIVERGED_FOR_S: the observer's velocity spikes for a
+        few ticks when it restarts at a measurement after a blackout (a resync), and recovers."""
         p, v = est.pos_m[0], est.vel_mps[0]
         home = self.plan.home_ned_m
         far = math.dist(p.tolist(), home.tolist())
         vxy, vz = math.hypot(v[0], v[1]), abs(float(v[2]))
-        if far > DIVERGED_DISTANCE_M or vxy > DIVERGED_SPEED_XY_MPS or vz > DIVERGED_SPEED_Z_MPS:
+        fast = vxy > DIVERGED_SPEED_XY_MPS or vz > DIVERGED_SPEED_Z_MPS
+        if not fast:
+            self._fast_since = None
+        elif self._fast_since is None:
+            self._fast_since = now
+        if far > DIVERGED_DISTANCE_M or (fast and now - self._fast_since >= DIVERGED_FOR_S):
             raise EstimateDiverged(f"the observer's estimate diverged ({far:.0f} m from the take-off point, "
                                    f"{vxy:.1f} m/s horizontally, {vz:.1f} m/s vertically; limits "
                                    f"{DIVERGED_DISTANCE_M:g} m, {DIVERGED_SPEED_XY_MPS:g} and "
