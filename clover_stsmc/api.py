@@ -171,13 +171,13 @@ class ApiNode(F.Node):
     def tick(self, now: float):
         super().tick(now)
         r, tel = self.row, self.link.tel
-        if "est_x_m" in r:
-            pos = [r[f"est_{a}_m"] for a in "xyz"]
-            vel = [r[f"est_v{a}_mps"] for a in "xyz"]
-        elif self.core is not None:
-            pos, vel = self.core.anchor_meas_m[0].tolist(), [0.0, 0.0, 0.0]
-        else:
+        if self.core is None:
             return
+        # The position reported is the last pose as its source published it (on --pose mavlink PX4's
+        # own LOCAL_POSITION_NED, as the log's meas_*), not the observer's estimate, which may sit
+        # off it (a filtered pose); the velocity is the observer's.
+        pos = (self.core.anchor_meas_m[0] + self.published_offset_m).tolist()
+        vel = [r[f"est_v{a}_mps"] for a in "xyz"] if "est_vx_mps" in r else [0.0, 0.0, 0.0]
         with self.snapshot_lock:
             self.snapshot = (np.array(pos, float), np.array(vel, float), tel.yaw_rad, tel.armed, tel.mode, self.state)
 

@@ -89,6 +89,14 @@ class ControlConfig:
     # where this is smaller). z: 2 cm, with which the vertical law's higher C (16) does not chatter
     # on the rotors' lag (a 1.56 Hz line in the thrust on the clean helix without it).
     smoothing_min_m: tuple = (0.0, 0.0, 0.02)
+    # Per axis, m: the least eps on an estimator's published pose (--pose mavlink: PX4's EKF2). Its
+    # error is slow, not white, and its white part (1 mm on a real PX4 SIH, 2 mm simulated) sizes no
+    # layer: on it the observer's disturbance channel is a linear one of gain lambda3 / eps, slow
+    # enough not to hand the estimate's 0.3-3 Hz wander to the tilt. 10 cm on x, y: tilt p95 7.2 ->
+    # 5.5 deg (px4-sih), 10.6 -> 6.7 (vision); 5 cm on z: the vertical 0.5-3 Hz motion 4 -> 2.5 cm
+    # (docs/notes/law-on-px4-estimate.md). A clean pose (motion capture to the node, a simulator's
+    # truth) keeps smoothing_min_m.
+    estimate_eps_min_m: tuple = (0.1, 0.1, 0.05)
     gains: dict = field(default_factory=dict)  # explicit overrides, each (x, y, z)
     limits: LimitsConfig = LimitsConfig()
     pid: PidGains = PidGains()
@@ -114,8 +122,10 @@ class NodeConfig:
     resync_m: float = 0.25  # innovation beyond which the observer restarts at the measurement
     # pose mavlink: > 0 blends LOCAL_POSITION_NED's position with its own velocity, a complementary
     # filter crossing over here (rad/s; node/pose.py VelocityBlend); 0: the position as published.
-    # The log's meas_* and the tracking score keep the published position either way.
-    pose_velocity_blend_rad_s: float = 1.0
+    # Off: a real EKF2's velocity is off its own position's derivative by 0.16-0.30 m/s RMS over
+    # seconds, which the blend integrates into 0.13-0.32 m of offset from PX4's position, and it is no
+    # closer to the truth in 0.5-25 Hz than the position is (docs/notes/law-on-px4-estimate.md).
+    pose_velocity_blend_rad_s: float = 0.0
     # Oscillation failsafe (oscillation.py): a tilt setpoint whose 0.5-3 Hz RMS stays above this for 2 s
     # backs the super-twisting gains off, 3 s more hands over to AUTO.LOITER. 0 turns it off.
     oscillation_tilt_rms_deg: float = 7.0
@@ -285,6 +295,7 @@ def parse_control(f: Fields) -> ControlConfig:
         sta_boundary_m_s=f.vector3("sta_boundary_m_s", d.sta_boundary_m_s, 0, 10),
         eps_per_white_noise=f.vector3("eps_per_white_noise", d.eps_per_white_noise, 0, 10),
         smoothing_min_m=f.vector3("smoothing_min_m", d.smoothing_min_m, 0, 1),
+        estimate_eps_min_m=f.vector3("estimate_eps_min_m", d.estimate_eps_min_m, 0, 1),
         drag_per_s=(None if not f.has("drag_per_s") or f.raw("drag_per_s") is None
                     else f.vector3("drag_per_s", (0.0, 0.0, 0.0), 0, 100)),
         adaptive_rate_bound_max_mps3=_optional_vector3(f, "adaptive_rate_bound_max_mps3", d.adaptive_rate_bound_max_mps3),
@@ -387,7 +398,8 @@ def adaptation_ceilings(cfg: ControlConfig, n: int = 1, L=None, C=None, eps_m=No
     if eps_m is None:
         eps_m = observer_gains(cfg, n).eps_m
     c = Ceilings.make(L, L_max, C, C_max, n, eps_base=eps_m,
-                      eps_per_white=cfg.eps_per_white_noise if cfg.smoothing == "sat" else 0.0)
+                      eps_per_white=cfg.eps_per_white_noise if cfg.smoothing == "sat" else 0.0,
+                      eps_estimate_min=cfg.estimate_eps_min_m if cfg.smoothing == "sat" else 0.0)
     return c if c.active else None
 
 

@@ -2,6 +2,7 @@
 issue 12's "Must show" targets checked against the figures.
 
     python scripts/compare_controllers.py [--seeds 0 1 2] [--cases dirty,paper,wind,clean] [--out DIR]
+                                          [--estimator px4-sih,vision]
 
 Every flight is `clover-stsmc fly --sitl --speed max` (node and simulator in one process on one
 virtual clock over real UDP: run.lockstep, what the CLI calls), the `fly --sitl` default helix
@@ -10,12 +11,18 @@ that flies it (the gain sets go through a --config YAML written into --out; the 
 is printed at the end). Cases:
 
 * dirty:  --estimator px4-sih --airframe sih (the node flies on the estimate, --pose mavlink);
+          `--estimator vision` flies it (and paper) on EKF2 on external vision instead, fed the truth
+          at 30 Hz as motion capture would (what `fly --sitl --estimator vision` does); a list flies
+          each, the case then named dirty-vision etc.;
 * paper:  the same with --paper-disturbance;
 * wind:   --estimator truth --airframe sih, wind (2, 1, 0) m/s, gusts std (1, 1, 0.5) m/s;
 * clean:  plain `fly --sitl` (truth, clover4: today's dry run).
 
 Per flight (FLY rows after 3 s of climb-in, as tests/test_limit_cycle.py): RMS on the position the
-node was given and on the truth; from clover_stsmc/oscillation.summary the tilt-setpoint p95, the
+node was given and on the truth; the 3-D RMS of PX4's published position (the log's meas_*) against
+the reference with the helix's centre and time origin fitted per flight (as the shared real PX4 SIH
+flights' figures are: where each client anchored its helix does not count), and the median and p95
+distance between the position the node reports (its observer's estimate, est_*) and PX4's; from clover_stsmc/oscillation.summary the tilt-setpoint p95, the
 horizontal u's total variation and its strongest 0.5-3 Hz line against the band's median level;
 the loop's overruns, and the lockstep's speed (simulated s per wall s; lockstep has no real-time
 deadline, so this is what the flight cost this machine).
@@ -88,13 +95,24 @@ GAIN_SETS = {
     # issue 12's last pass: the paper case against the dirty tilt, docs/control-lag.md)
     "epsw1": {"epsw": [1.0, 1.0, 1.0]},
     "epsw2": {"epsw": [2.0, 2.0, 1.0]},
+    # PX4's position alone (no velocity blend) and the blend's crossover
+    "blend0": {"vblend": 0.0},
+    "blend2": {"vblend": 2.0},
+    # on PX4's position alone: the observer's layer on an estimator's pose, L and C
+    "b0-e5": {"vblend": 0.0, "epsest": [0.005, 0.005, 0.0]},
+    "b0-e10": {"vblend": 0.0, "epsest": [0.01, 0.01, 0.0]},
+    "b0-e20": {"vblend": 0.0, "epsest": [0.02, 0.02, 0.0]},
+    "b0-e10-z": {"vblend": 0.0, "epsest": [0.01, 0.01, 0.03]},
+    "b0-C0.35": {"vblend": 0.0, "C": [0.35, 0.35, 16.0]},
+    "b0-L1": {"vblend": 0.0, "L": [1.0, 1.0, 2.0]},
     "shipped": None,  # no --config: whatever config.py ships (docs/control-lag.md, "The shipped law")
 }
 # set keys outside control.gains
 CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3", "c1": "c1", "beta": "sta_linear_beta",
                 "C": "sta_rate_bound_mps3", "adaptL": "adaptive_rate_bound_max_mps3",
                 "adaptC": "adaptive_sta_rate_bound_max_mps3", "drag": "drag_per_s", "boundary": "sta_boundary_m_s",
-                "epsw": "eps_per_white_noise", "epsmin": "smoothing_min_m"}
+                "epsw": "eps_per_white_noise", "epsmin": "smoothing_min_m",
+                "epsest": "estimate_eps_min_m"}
 NODE_KEYS = {"vblend": "pose_velocity_blend_rad_s"}  # set keys under node:
 WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=(1.0, 1.0, 0.5))  # issue 12's per-axis std
 CASES = {
@@ -109,19 +127,120 @@ CASES = {
 }
 
 
+def fitted_helix_rms(t_s, pos_m, ref_t_s, ref_m, max_shift_s: float = 2.0) -> float:
+    """3-D RMS of pos (K, 3) at t_s against the reference (ref_t_s, ref_m (R, 3)) shifted in time by
+    t0 and in space by a constant c, both chosen to minimize it (c is the mean residual for each t0;
+    t0 by a grid then golden-section search within +-max_shift_s): where a client anchored its helix
+    and when it started it do not count, as in the shared real flights' figures. Rows whose shifted
+    time falls outside the reference are left out."""
+    t_s, pos_m, ref_t_s, ref_m = (np.asarray(a, float) for a in (t_s, pos_m, ref_t_s, ref_m))
+
+    def cost(t0):
+        tt = t_s - t0
+        ok = (tt >= ref_t_s[0]) & (tt <= ref_t_s[-1])
+        if ok.sum() < 10:
+            return math.inf
+        r = np.stack([np.interp(tt[ok], ref_t_s, ref_m[:, j]) for j in range(3)], axis=1)
+        d = pos_m[ok] - r
+        d -= d.mean(axis=0)
+        return float(np.sqrt((d * d).sum(axis=1).mean()))
+    grid = np.linspace(-max_shift_s, max_shift_s, 81)
+    c = [cost(g) for g in grid]
+    k = int(np.argmin(c))
+    a, b = grid[max(0, k - 1)], grid[min(len(grid) - 1, k + 1)]
+    g = (math.sqrt(5) - 1) / 2
+    x1, x2 = b - g * (b - a), a + g * (b - a)
+    f1, f2 = cost(x1), cost(x2)
+    for _ in range(40):
+        if f1 < f2:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - g * (b - a)
+            f1 = cost(x1)
+        else:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + g * (b - a)
+            f2 = cost(x2)
+    return min(f1, f2, c[k])
+
+
+def line_ratio(u_xy, dt_s: float, band_hz=(0.5, 3.0), near_hz=(0.15, 0.55), segment_s: float = 10.0) -> tuple:
+    """(frequency, ratio) of the strongest line of the horizontal u (2, K) in the band against its own
+    neighbourhood: each bin's level (x plus y Welch spectra, as oscillation.horizontal_peak) over the
+    median of the bins near_hz away either side; the largest such ratio in the band."""
+    from clover_stsmc.oscillation import welch_psd
+    f, P = welch_psd(np.asarray(u_xy, float), dt_s, segment_s)
+    P = P.sum(axis=0)
+    best = (math.nan, math.nan)
+    for i in np.nonzero((f >= band_hz[0] - 1e-9) & (f <= band_hz[1] + 1e-9))[0]:
+        d = np.abs(f - f[i])
+        near = (d >= near_hz[0] - 1e-9) & (d <= near_hz[1] + 1e-9)
+        if near.sum() < 2:
+            continue
+        r = P[i] / max(float(np.median(P[near])), 1e-300)
+        if not r <= best[1]:
+            best = (float(f[i]), float(r))
+    return best
+
+
+def _fly_columns(cols: dict, names, skip_s: float) -> dict:
+    """fly_columns with an empty cell as NaN (a row before the first pose has no meas_*)."""
+    fly = [k for k, s in enumerate(cols["state"]) if s == "FLY"]
+    if not fly:
+        return {name: np.empty(0) for name in ("t_s", *names)}
+    t0 = float(cols["t_s"][fly[0]])
+    idx = [k for k in fly if float(cols["t_s"][k]) >= t0 + skip_s]
+    return {name: np.array([float(cols[name][k]) if cols[name][k] not in ("", None) else math.nan for k in idx])
+            for name in ("t_s", *names)}
+
+
 def log_metrics(log_path, skip_s: float = SKIP_S) -> dict:
     log = read_log(log_path)
-    c = fly_columns(log, ("roll_sp_rad", "pitch_sp_rad", "u_x_mps2", "u_y_mps2"), skip_s)
+    names = ("roll_sp_rad", "pitch_sp_rad", "u_x_mps2", "u_y_mps2", "meas_x_m", "meas_y_m", "meas_z_m",
+             "est_x_m", "est_y_m", "est_z_m", "ref_x_m", "ref_y_m", "ref_z_m")
+    c = _fly_columns(log, names, skip_s)
     dt = float(np.median(np.diff(c["t_s"])))
-    m = summary(c["roll_sp_rad"], c["pitch_sp_rad"], np.stack([c["u_x_mps2"], c["u_y_mps2"]]), dt)
+    u_xy = np.stack([c["u_x_mps2"], c["u_y_mps2"]])
+    m = summary(c["roll_sp_rad"], c["pitch_sp_rad"], u_xy, dt)
     out = {k: float(v) for k, v in m.items()}
+    out["line_hz"], out["line_ratio"] = line_ratio(u_xy, dt)
+    whole = _fly_columns(log, names, 0.0)  # the reference over the whole of FLY, for the time shift
+    meas = np.stack([c[f"meas_{a}_m"] for a in "xyz"], axis=1)
+    ok = np.all(np.isfinite(meas), axis=1)
+    out["rms_fitted_m"] = fitted_helix_rms(c["t_s"][ok], meas[ok], whole["t_s"],
+                                           np.stack([whole[f"ref_{a}_m"] for a in "xyz"], axis=1))
+    # the position the node reports (its estimate) against PX4's as published
+    est = np.stack([c[f"est_{a}_m"] for a in "xyz"], axis=1)
+    d = np.linalg.norm(est - meas, axis=1)
+    d = d[np.isfinite(d)]
+    out["est_px4_median_m"] = float(np.median(d)) if d.size else math.nan
+    out["est_px4_p95_m"] = float(np.percentile(d, 95)) if d.size else math.nan
     all_t = [float(x) for x in log["t_s"] if x not in ("", None)]
     out["sim_s"] = all_t[-1] - all_t[0]
     return out
 
 
-def fly_one(case: str, controller: str, gains: str | None, seed: int, out: Path, failsafe: bool = True) -> dict:
+ESTIMATORS = ("px4-sih", "vision")
+VISION_FEED_HZ = 30.0  # what `fly --sitl --estimator vision` feeds EKF2 (motion capture) without a camera
+
+
+def case_spec(case: str, estimator: str = "px4-sih") -> tuple:
+    """(scenario, pose, CLI flags) of a case on an estimator (dirty and paper only; the others fly
+    their own)."""
     sc, pose, flags = CASES[case]
+    if estimator != "px4-sih" and case in ("dirty", "paper"):
+        sc = replace(sc, estimator=MODELS[estimator], vision_feed_hz=VISION_FEED_HZ if estimator == "vision" else 0.0)
+        flags = flags.replace("--estimator px4-sih", f"--estimator {estimator}")
+    return sc, pose, flags
+
+
+def case_name(case: str, estimator: str) -> str:
+    return case if estimator == "px4-sih" or case not in ("dirty", "paper") else f"{case}-{estimator}"
+
+
+def fly_one(case: str, controller: str, gains: str | None, seed: int, out: Path, failsafe: bool = True,
+            estimator: str = "px4-sih") -> dict:
+    sc, pose, flags = case_spec(case, estimator)
+    case = case_name(case, estimator)
     sc = replace(sc, seed=seed)
     cfg_path = None
     if gains is not None and GAIN_SETS[gains] is not None:
@@ -166,12 +285,15 @@ def cm(x):
 
 
 def print_table(rows):
-    print("| case | controller | seed | RMS given (cm) | RMS truth (cm) | tilt-sp p95 (deg) | u TV (m/s^2/s) "
-          "| u peak 0.5-3 Hz (Hz, x median) | back-offs | overruns | lockstep speed |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| case | controller | seed | RMS given (cm) | fitted (cm) | RMS truth (cm) | tilt-sp p95 (deg) "
+          "| u TV (m/s^2/s) | u peak 0.5-3 Hz (Hz, x median) | line (Hz, x neighbours) "
+          "| est - PX4 median / p95 (cm) | back-offs | overruns | lockstep speed |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['case']} | {r['controller']} | {r['seed']} | {cm(r['rms_given_m'])} | {cm(r['rms_truth_m'])} "
-              f"| {r['tilt_sp_p95_deg']:.1f} | {r['u_tv_per_s']:.1f} | {r['peak_hz']:.2f}, {r['peak_ratio']:.0f}x "
+        print(f"| {r['case']} | {r['controller']} | {r['seed']} | {cm(r['rms_given_m'])} | {cm(r['rms_fitted_m'])} "
+              f"| {cm(r['rms_truth_m'])} | {r['tilt_sp_p95_deg']:.1f} | {r['u_tv_per_s']:.1f} "
+              f"| {r['peak_hz']:.2f}, {r['peak_ratio']:.1f}x | {r['line_hz']:.2f}, {r['line_ratio']:.1f}x "
+              f"| {cm(r['est_px4_median_m'])} / {cm(r['est_px4_p95_m'])} "
               f"| {r['backoffs']} | {r['overruns']}/{r['ticks']} | {r['speed_x']:.1f}x |")
 
 
@@ -188,13 +310,19 @@ def check(rows, sets):
         return "met" if ok else "NOT met"
     for g in sets:
         st = f"stsmc {g}"
-        if any(r["case"] == "dirty" for r in rows):
-            tp, tq = mean(rows, "dirty", st, "tilt_sp_p95_deg"), mean(rows, "dirty", "pid", "tilt_sp_p95_deg")
-            pk = mean(rows, "dirty", st, "peak_ratio")
-            rp, rq = mean(rows, "dirty", st, "rms_given_m"), mean(rows, "dirty", "pid", "rms_given_m")
-            lines += [f"dirty {g}: tilt p95 {tp:.1f} / PID {tq:.1f} = {tp / tq:.2f}x (<= 1.5x): {verdict(tp <= 1.5 * tq)}",
-                      f"dirty {g}: u peak {pk:.0f}x median (<= 3x): {verdict(pk <= 3)}",
-                      f"dirty {g}: RMS given {cm(rp)} / PID {cm(rq)} cm = {rp / rq:.2f}x (<= 0.5x): {verdict(rp <= 0.5 * rq)}"]
+        for dc in sorted({r["case"] for r in rows if r["case"].startswith("dirty")}):
+            tp, tq = mean(rows, dc, st, "tilt_sp_p95_deg"), mean(rows, dc, "pid", "tilt_sp_p95_deg")
+            pk = max((r["line_ratio"] for r in rows if r["case"] == dc and r["controller"] == st), default=math.nan)
+            rp, rq = mean(rows, dc, st, "rms_fitted_m"), mean(rows, dc, "pid", "rms_fitted_m")
+            ed = max((r["est_px4_median_m"] for r in rows if r["case"] == dc and r["controller"] == st),
+                     default=math.nan)
+            lines += [f"{dc} {g}: tilt p95 {tp:.1f} / PID {tq:.1f} = {tp / tq:.2f}x (<= 1.3x): {verdict(tp <= 1.3 * tq)}",
+                      f"{dc} {g}: strongest 0.5-3 Hz line {pk:.1f}x its neighbourhood, worst seed (<= 3x): "
+                      f"{verdict(pk <= 3)}",
+                      f"{dc} {g}: fitted RMS on the estimate {cm(rp)} / PID {cm(rq)} cm = {rp / rq:.2f}x (<= 0.5x): "
+                      f"{verdict(rp <= 0.5 * rq)}",
+                      f"{dc} {g}: the node's estimate from PX4's position, median {cm(ed)} cm, worst seed "
+                      f"(reported position: see api.py)"]
         if any(r["case"] == "paper" for r in rows):
             rp, rq = mean(rows, "paper", st, "rms_given_m"), mean(rows, "paper", "pid", "rms_given_m")
             lines.append(f"paper {g}: RMS given {cm(rp)} / PID {cm(rq)} cm = {rp / rq:.2f}x (<= 0.2x): "
@@ -202,8 +330,8 @@ def check(rows, sets):
         if any(r["case"] == "wind" for r in rows):
             rp = mean(rows, "wind", st, "rms_given_m")
             tp, tq = mean(rows, "wind", st, "tilt_sp_p95_deg"), mean(rows, "wind", "pid", "tilt_sp_p95_deg")
-            lines += [f"wind {g}: RMS given {cm(rp)} cm (<= 6): {verdict(rp <= 0.06)}",
-                      f"wind {g}: tilt p95 {tp:.1f} / PID {tq:.1f} = {tp / tq:.2f}x (<= 1.3x): {verdict(tp <= 1.3 * tq)}"]
+            lines += [f"wind {g}: RMS given {cm(rp)} cm (<= 5.5): {verdict(rp <= 0.055)}",
+                      f"wind {g}: tilt p95 {tp:.1f} / PID {tq:.1f} = {tp / tq:.2f}x (<= 1.13x): {verdict(tp <= 1.13 * tq)}"]
         if any(r["case"] == "clean" for r in rows):
             rp = mean(rows, "clean", st, "rms_given_m")
             lines.append(f"clean {g}: RMS given {cm(rp)} cm (<= 1.2 x 2.1 = 2.52): {verdict(rp <= 0.0252)}")
@@ -215,14 +343,28 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--cases", default="dirty,paper,wind,clean", help=f"comma-separated: {', '.join(CASES)}")
     ap.add_argument("--gains", default="L2,shipped", help=f"comma-separated: {', '.join(GAIN_SETS)}")
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=JSON",
+                    help='a gain set of your own, e.g. b0-e30=\'{"vblend": 0, "epsest": [0.03, 0.03, 0]}\' '
+                         f"(keys: {', '.join([*CONTROL_KEYS, *NODE_KEYS])}, or control.gains' own); then --gains NAME")
+    ap.add_argument("--estimator", default="px4-sih",
+                    help=f"comma-separated: the simulated EKF2 the dirty and paper cases fly on ({', '.join(ESTIMATORS)})")
+    ap.add_argument("--controllers", default="stsmc,pid", help="comma-separated: stsmc (each --gains set), pid")
     ap.add_argument("--out", type=Path, default=None, help="logs and gain YAMLs (default: a temporary folder)")
+    ap.add_argument("--json", type=Path, default=None, help="write every flight's row here")
     ap.add_argument("--no-failsafe", action="store_true",
                     help="turn the node's oscillation failsafe off (node: oscillation_tilt_rms_deg: 0), to "
                          "measure the gains themselves rather than their backed-off values")
     args = ap.parse_args(argv)
+    import json
+    for item in args.set:
+        name, _, js = item.partition("=")
+        GAIN_SETS[name] = json.loads(js)
     cases = args.cases.split(",")
     sets = args.gains.split(",")
-    bad = [c for c in cases if c not in CASES] + [g for g in sets if g not in GAIN_SETS]
+    ests = args.estimator.split(",")
+    ctrls = args.controllers.split(",")
+    bad = ([c for c in cases if c not in CASES] + [g for g in sets if g not in GAIN_SETS]
+           + [e for e in ests if e not in ESTIMATORS] + [c for c in ctrls if c not in ("stsmc", "pid")])
     if bad:
         print(f"compare_controllers: unknown case or gain set {bad[0]!r}; cases: {', '.join(CASES)}; "
               f"gain sets: {', '.join(GAIN_SETS)}", file=sys.stderr)
@@ -230,12 +372,17 @@ def main(argv=None) -> int:
     out = args.out or Path(tempfile.mkdtemp(prefix="compare-controllers-"))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for case in cases:
+    flights = [(case, est) for case in cases for est in (ests if case in ("dirty", "paper") else ["px4-sih"])]
+    for case, est in flights:
         for seed in args.seeds:
-            for ctrl, g in [("stsmc", g) for g in sets] + [("pid", None)]:
-                r = fly_one(case, ctrl, g, seed, out, failsafe=not args.no_failsafe)
+            for ctrl, g in ([("stsmc", g) for g in sets] if "stsmc" in ctrls else []) + (
+                    [("pid", None)] if "pid" in ctrls else []):
+                r = fly_one(case, ctrl, g, seed, out, failsafe=not args.no_failsafe, estimator=est)
                 rows.append(r)
                 print(f"# {r['cli']}   ({r['state']}, {r['wall_s']:.0f} s)", flush=True)
+    if args.json is not None:
+        import json
+        args.json.write_text(json.dumps(rows, indent=1))
     print()
     print_table(rows)
     print()

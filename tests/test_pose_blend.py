@@ -66,6 +66,9 @@ class _Link:
     def listen(self, cb, types):
         self.cb = cb
 
+    def px4_position_problem(self):
+        return None  # EKF2 has a position
+
 
 def _msg(ms, p, v):
     return M.MAVLink_local_position_ned_message(ms, *p, *v)
@@ -88,10 +91,10 @@ def test_mavlink_pose_keeps_the_published_position():
     x1 = 0.02 + k * (0.03 - 0.02)
     assert out[1].pos_ned_m[0] == pytest.approx(x1)
     assert out[2].pos_ned_m[0] == pytest.approx(x1 + 0.02 + k * (0.04 - x1 - 0.02))
-    plain = MavlinkPose(link)  # no blend: the message as it is
+    plain = MavlinkPose(link)  # no blend: the message as it is, marked as an estimator's published output
     link.cb(_msg(1060, (0.05, 0.0, -1.0), (1.0, 0.0, 0.0)), 10.05)
     (m,) = plain.poll(10.05)
-    assert m.pos_ned_m == (0.05, 0.0, -1.0) and m.raw_ned_m is None and m.published_ned_m == m.pos_ned_m
+    assert m.pos_ned_m == (0.05, 0.0, -1.0) and m.raw_ned_m == m.pos_ned_m and m.published_ned_m == m.pos_ned_m
 
 
 def test_a_blended_flight_logs_and_scores_the_published_position(tmp_path):
@@ -120,7 +123,7 @@ def test_a_blended_flight_logs_and_scores_the_published_position(tmp_path):
     def white_mm(x):  # the white part's std from the second difference
         return 1e3 * np.std(np.diff(x, 2)) / math.sqrt(6.0)
 
-    assert 5.0 < white_mm(col("meas_x_m")) < 9.0  # 7 mm, as published
+    assert 1.5 < white_mm(col("meas_x_m")) < 3.0  # 2 mm, as published (the model fitted to real PX4 SIH)
     assert white_mm(col("est_x_m")[::2]) < 0.5  # the observer's, on the blended pose
     # the score: every FLY tick's distance from the last published position (held) to the reference
     # (a row logs the state its tick ended in: a tick flown in FLY follows a FLY row)

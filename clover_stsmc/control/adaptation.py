@@ -63,9 +63,11 @@ class Ceilings:
     active: bool = False  # anything to adapt (read every tick: kept, not recomputed)
     eps_base: np.ndarray | None = None  # the configured eps (N, 3), the floor of the noise-sized one
     eps_per_white: np.ndarray | None = None  # (N, 3); 0: eps stays the configured one
+    eps_estimate_min: np.ndarray | None = None  # (N, 3): the least eps on an estimator's published pose
 
     @staticmethod
-    def make(L_base, L_max, C_base, C_max, n: int = 1, eps_base=0.0, eps_per_white=0.0) -> "Ceilings":
+    def make(L_base, L_max, C_base, C_max, n: int = 1, eps_base=0.0, eps_per_white=0.0,
+             eps_estimate_min=0.0) -> "Ceilings":
         def per_axis(x):
             return np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), (n, 3)))
 
@@ -73,9 +75,9 @@ class Ceilings:
             return per_axis(np.maximum(np.asarray(hi, float) / np.asarray(lo, float), 1.0))
         L = per_axis(L_base)
         Lr, Cr = ratio(L_max, L_base), ratio(C_max, C_base)
-        ew = per_axis(eps_per_white)
-        return Ceilings(L, Lr, Cr, bool(np.any(Lr > 1.0) or np.any(Cr > 1.0) or np.any(ew > 0.0)),
-                        per_axis(eps_base), ew)
+        ew, em = per_axis(eps_per_white), per_axis(eps_estimate_min)
+        return Ceilings(L, Lr, Cr, bool(np.any(Lr > 1.0) or np.any(Cr > 1.0) or np.any(ew > 0.0) or np.any(em > 0.0)),
+                        per_axis(eps_base), ew, em)
 
 
 @dataclass
@@ -124,14 +126,17 @@ def step_after_measure(st: State, prior, drag_per_s, gate_innov_m, raw_offset_m,
     if _step_after_measure(st.prev_innov_m, st.white_var_m2, st.prev_dist_mps2, st.rate_lp_mps3, st.rate_held_mps3,
                            st.level, st.last_t_s, prior, drag_per_s, gate_innov_m,
                            raw_offset_m if has_offset else gate_innov_m, has_offset, committed, t_s, frozen,
-                           ceilings.L_base, ceilings.L_ratio, st.eps_m, ceilings.eps_per_white):
+                           ceilings.L_base, ceilings.L_ratio, st.eps_m, ceilings.eps_per_white,
+                           ceilings.eps_estimate_min if ceilings.eps_estimate_min is not None
+                           else np.zeros_like(ceilings.L_base)):
         st.changed = True
     return st
 
 
 @njit
 def _step_after_measure(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, prior, drag, gate_innov,
-                        raw_offset, has_offset, committed, t, frozen, L_base, L_ratio, eps, eps_per_white):
+                        raw_offset, has_offset, committed, t, frozen, L_base, L_ratio, eps, eps_per_white,
+                        eps_estimate_min):
     n = committed.shape[0]
     innov, dist, flying = np.empty((n, 3)), np.empty((n, 3)), np.empty(n, dtype=np.bool_)
     for i in range(n):
@@ -140,23 +145,25 @@ def _step_after_measure(prev_innov, white_var, prev_dist, rate_lp, rate_held, le
             innov[i, j] = gate_innov[i, j] + raw_offset[i, j] if has_offset else gate_innov[i, j]
             dist[i, j] = prior[2, i, j] - drag[i, j] * prior[1, i, j]
     return _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, innov, dist, committed, t,
-                 flying, L_base, L_ratio, eps, eps_per_white)
+                 flying, L_base, L_ratio, eps, eps_per_white, has_offset, eps_estimate_min)
 
 
 @njit(_nrt=False)
-def noise_sized_eps(eps_per_white: float, white_std_m: float) -> float:
+def noise_sized_eps(eps_per_white: float, white_std_m: float, estimate: bool = False) -> float:
     """The observer's layer the noise asks for, in steps of EPS_STEP_M: eps_per_white x the white
-    part on a noisy pose; 0 (the configured eps stands) on a clean one or with the rule off."""
-    if eps_per_white <= 0.0 or white_std_m < WHITE_CLEAN_M:
+    part on a noisy pose (an estimator's output is one however smooth: `estimate`); 0 (the
+    configured eps stands) on a clean one or with the rule off."""
+    if eps_per_white <= 0.0 or (white_std_m < WHITE_CLEAN_M and not estimate):
         return 0.0
     return math.floor(eps_per_white * white_std_m / EPS_STEP_M + 0.5) * EPS_STEP_M
 
 
 @njit(_nrt=False)
 def _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, innov, dist, committed, t, flying,
-          L_base, L_ratio, eps, eps_per_white):
+          L_base, L_ratio, eps, eps_per_white, estimate=False, eps_estimate_min=None):
     """step's arithmetic per vehicle and axis (a campaign's N = 1000 in numpy calls cost 12-15 % of
-    its whole tick). Returns True when a level moved."""
+    its whole tick). Returns True when a level moved. `estimate`: the poses are an estimator's
+    published output (PX4's LOCAL_POSITION_NED), never counted clean, whatever their white part."""
     changed = False
     clean_var = WHITE_CLEAN_M * WHITE_CLEAN_M
     for i in range(committed.shape[0]):
@@ -176,7 +183,7 @@ def _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, i
             d = innov[i, j] - prev_innov[i, j]
             white_var[i, j] += kw * (0.5 * d * d - white_var[i, j])
             rate_lp[i, j] += kr * ((dist[i, j] - prev_dist[i, j]) / dt - rate_lp[i, j])
-            seen = abs(rate_lp[i, j]) if (white_var[i, j] < clean_var and flying[i]) else 0.0
+            seen = abs(rate_lp[i, j]) if (white_var[i, j] < clean_var and flying[i] and not estimate) else 0.0
             rate_held[i, j] = max(seen, rate_held[i, j] * decay)
             new = 0.0
             if L_ratio[i, j] > 1.0:
@@ -186,7 +193,9 @@ def _step(prev_innov, white_var, prev_dist, rate_lp, rate_held, level, last_t, i
             if new != level[i, j]:
                 level[i, j] = new
                 changed = True
-            e = noise_sized_eps(eps_per_white[i, j], math.sqrt(white_var[i, j]))
+            e = noise_sized_eps(eps_per_white[i, j], math.sqrt(white_var[i, j]), estimate)
+            if estimate and eps_estimate_min is not None:
+                e = max(e, eps_estimate_min[i, j])
             if e != eps[i, j]:
                 eps[i, j] = e
                 changed = True

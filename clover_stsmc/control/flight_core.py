@@ -19,7 +19,9 @@ construction.
 Resync. The HOSMO converges for disturbances whose rate stays below the bound L it was tuned
 for; a gust or a payload step far beyond it leaves the estimate metres behind and the
 disturbance channel winds up. A measurement further than `resync_m` from its prediction
-restarts the observer at it (velocity from the last two poses), keeping the disturbance estimate.
+restarts the observer at it (velocity from the last two poses, unless that is faster than
+RESYNC_MAX_SPEED_MPS: a step in the stream, whose velocity would be the step's; the observer's own
+then), keeping the disturbance estimate.
 
 Coasting. A pose older than `pose_coast_s` holds the integrators and the disturbance estimate;
 once measurements are late (2.5 intervals) prediction uses the disturbance smoothed over 1 s,
@@ -51,6 +53,7 @@ THRUST_RAMP_S = 1.0  # thrust ramps in over this after arming: no jump off the g
 MAX_MEAS_PERIOD_S = 0.2  # a gap longer than this is a dropout, not the stream's rate
 LATE_PERIODS = 2.5  # measurements this many intervals overdue are missing
 RESYNC_VEL_WINDOW_S = (0.01, 0.3)  # two poses this far apart give a usable velocity
+RESYNC_MAX_SPEED_MPS = 5.0  # and a faster one is the pose stream's step, not the vehicle's motion
 # A committed correction holds the innovation for two intervals of the stream, and at most this,
 # as the node's observer did at 5 fps: held two intervals of a 5 fps camera (0.4 s) it overshoots
 # (fault matrix: 57 cm off, 22 cm capped). At 40 fps the old node held it 0.1 s too; two intervals
@@ -299,6 +302,11 @@ def _commit_row(i, t, pos, t_a, meas, prior, times, acc, head, count, gains, las
     if resync:
         gap = t - last_t[i]
         use_poses = RESYNC_VEL_WINDOW_S[0] <= gap <= RESYNC_VEL_WINDOW_S[1]
+        if use_poses:  # a step in the pose stream itself (a frame change) is no velocity
+            v2 = 0.0
+            for j in range(3):
+                v2 += ((pos[i, j] - meas[i, j]) / gap) ** 2
+            use_poses = v2 <= RESYNC_MAX_SPEED_MPS ** 2
         for j in range(3):
             prior[1, i, j] = (pos[i, j] - meas[i, j]) / gap if use_poses else est[1, j]
             prior[0, i, j], prior[2, i, j] = pos[i, j], est[2, j]

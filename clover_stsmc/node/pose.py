@@ -80,6 +80,58 @@ class VelocityBlend:
         return q
 
 
+class VelocityBiasBlend:
+    """VelocityBlend with the velocity's bias estimated and taken out: per axis
+
+        q' = (v - b) + k1 (p - q),     b' = -k2 (p - q),     k1 = 2 w, k2 = w^2
+
+    a second-order complementary filter (position p below w, the velocity v integrated above it)
+    whose integral channel b follows the part of v that the position's derivative does not confirm.
+    A real EKF2's velocity is off its own position's derivative by 0.16-0.30 m/s RMS per axis over
+    seconds (PX4 v1.15.4 SIH, GPS); VelocityBlend integrates that into an offset of b / w from PX4's
+    position (0.13 / 0.32 / 0.08 m RMS at 1 rad/s on the real flights), this filter into one of about
+    b' / w^2. t_s is the estimator's own stamp; a gap longer than `max_gap_s`, a stamp older than the
+    last or a non-finite velocity restarts it at the position with b = 0."""
+
+    def __init__(self, crossover_rad_s: float, max_gap_s: float = 0.5, bias_max_mps: float = 2.0):
+        if not crossover_rad_s > 0.0:
+            raise ValueError("the crossover must be > 0 rad/s")
+        self.crossover_rad_s, self.max_gap_s = float(crossover_rad_s), float(max_gap_s)
+        self.bias_max_mps = float(bias_max_mps)
+        self._state = None  # (t, filtered position (3,), last velocity (3,), bias (3,))
+
+    def reset(self):
+        self._state = None
+
+    @property
+    def bias_mps(self) -> tuple:
+        return (0.0, 0.0, 0.0) if self._state is None else self._state[3]
+
+    def __call__(self, t_s: float, pos, vel) -> tuple:
+        pos = tuple(float(x) for x in pos)
+        if not all(math.isfinite(x) and abs(x) < 1e3 for x in vel):
+            self._state = None
+            return pos
+        vel = tuple(float(x) for x in vel)
+        if self._state is not None and t_s == self._state[0]:
+            return self._state[1]
+        if self._state is None or not 0.0 < t_s - self._state[0] <= self.max_gap_s:
+            self._state = (t_s, pos, vel, (0.0, 0.0, 0.0))
+            return pos
+        t0, q, v0, b = self._state
+        dt = t_s - t0
+        w = self.crossover_rad_s
+        k1, k2 = 2.0 * w, w * w
+        q = tuple(qi + dt * (0.5 * (a + c) - bi) for qi, a, c, bi in zip(q, v0, vel, b))  # predicted
+        e = tuple(pi - qi for pi, qi in zip(pos, q))
+        g = 1.0 - math.exp(-k1 * dt)
+        q = tuple(qi + g * ei for qi, ei in zip(q, e))
+        bm = self.bias_max_mps
+        b = tuple(min(bm, max(-bm, bi - k2 * dt * ei)) for bi, ei in zip(b, e))
+        self._state = (t_s, q, vel, b)
+        return q
+
+
 class PoseSource(Protocol):
     name: str
 
@@ -91,6 +143,9 @@ class PoseSource(Protocol):
 
 class MavlinkPose:
     """LOCAL_POSITION_NED from PX4, stamped on arrival (PX4 publishes its newest estimate).
+    Every measurement carries the position as published in raw_ned_m, filtered or not: it is an
+    estimator's output, which the flight core's adaptation never takes for a clean pose however
+    smooth it is (EKF2's white part is 1-2 mm; its error is slow, not white).
     velocity_blend_rad_s > 0: the position blended with the message's velocity (VelocityBlend)."""
 
     name = "mavlink"
@@ -112,7 +167,7 @@ class MavlinkPose:
             p = (msg.x, msg.y, msg.z)
             if all(math.isfinite(v) and abs(v) < 1e4 for v in p):
                 if self.blend is None:
-                    self._new.append(PoseMeasurement(now, p))
+                    self._new.append(PoseMeasurement(now, p, raw_ned_m=p))
                 else:
                     # the filter steps on PX4's own stamps (two messages can arrive in one tick)
                     t_src = getattr(msg, "time_boot_ms", None)
