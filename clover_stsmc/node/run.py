@@ -43,13 +43,17 @@ def with_sitl_vision(cfg: Config) -> Config:
     return cfg if cfg.vision.map else replace(cfg, vision=replace(cfg.vision, map="cmit"))
 
 
-def map_centre_ned(map_path: str, dictionary: str | None = None) -> tuple:
-    """Where the simulated vehicle stands: under the middle of the map, so the camera sees it."""
-    from ..vision.maps import load_map
-    from .mission import map_to_ned
+def map_centre_ned(map_path: str, dictionary: str | None = None, placement: str = "floor",
+                   ceiling_height_m: float | None = None) -> tuple:
+    """Where the simulated vehicle stands: under the middle of the map (on the floor, or under a
+    ceiling map), so the camera sees it once airborne."""
+    import numpy as np
+
+    from ..vision.maps import load_map, map_frame_in_ned
 
     lo, hi = load_map(map_path, dictionary).bounds_m()
-    c = map_to_ned([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0])
+    R, origin = map_frame_in_ned(placement, ceiling_height_m or 0.0)
+    c = R @ np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0]) + origin
     return float(c[0]), float(c[1])
 
 
@@ -166,7 +170,8 @@ def dry_run(cfg: Config, mission: Mission, log_path: Path, controller: str | Non
         cfg = with_sitl_vision(cfg)
         cam_port = free_tcp_port()
         cmd += ["--map", cfg.vision.map, "--camera-port", str(cam_port),
-                "--spawn-ned", ",".join(f"{v:g}" for v in map_centre_ned(cfg.vision.map, cfg.vision.dictionary))]
+                "--spawn-ned", ",".join(f"{v:g}" for v in map_centre_ned(
+                    cfg.vision.map, cfg.vision.dictionary, cfg.vision.placement, cfg.vision.ceiling_height_m))]
         if cfg.vision.dictionary:  # the node's: the simulated camera prints the same markers
             cmd += ["--dictionary", cfg.vision.dictionary]
         if cfg.vision.camera_info:
@@ -276,7 +281,8 @@ def lockstep(cfg: Config, mission: Mission, log_path: Path, controller: str | No
     if cfg.node.pose == "aruco":
         cfg = with_sitl_vision(cfg)
         map_path = sc.map or cfg.vision.map
-        vb.state[:, 0:2] = (map_centre_ned(map_path, cfg.vision.dictionary) if sc.spawn_ned_m == (0.0, 0.0)
+        vb.state[:, 0:2] = (map_centre_ned(map_path, cfg.vision.dictionary, cfg.vision.placement,
+                                           cfg.vision.ceiling_height_m) if sc.spawn_ned_m == (0.0, 0.0)
                             else sc.spawn_ned_m)
     else:
         vb.state[:, 0:2] = sc.spawn_ned_m
