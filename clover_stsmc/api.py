@@ -1,5 +1,5 @@
 """Flight scripts in the Clover's words, without ROS: navigate, navigate_wait, set_position,
-get_telemetry, land, over this node (see docs/scripting.md).
+get_telemetry, land, over this node (see docs/howto/fly-scripts.md).
 
     from clover_stsmc.api import Clover
     c = Clover(sitl=True)                      # or Clover(connection="udpin:0.0.0.0:14540")

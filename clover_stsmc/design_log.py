@@ -118,7 +118,7 @@ def _design_for(first: D.LagFit, second: D.LagFit, noise: D.NoiseModel, flown: D
     lag = second.model if second.r2 >= first.r2 else first.model
     # The design keeps the configured layer (design_gains: eps at the discretization floor). The
     # model's noise is the published position's white part, not the slow motion of the estimate
-    # that sets most of the tilt on PX4's EKF2 (docs/control-lag.md): with the widened layer in it,
+    # that sets most of the tilt on PX4's EKF2 (docs/notes/control-lag.md): with the widened layer in it,
     # it would pass C 1.4 on the dirty dry run, where C 1 already costs 1.54x the PID's tilt.
     base = replace(flown, lead_s=lead)
     flown = replace(flown, eps_m=max(float(flown.eps_m), ADAPT.noise_sized_eps(eps_per_white, noise.white_std_m)))

@@ -11,7 +11,7 @@ from .errors import UserError
 from .node.log import read_log
 
 
-# An install without them (pip --no-deps beside Debian's packages, docs/install.md) still flies.
+# An install without them (pip --no-deps beside Debian's packages, docs/howto/install-on-the-pi.md) still flies.
 PLOTS_MISSING = ("{what} need matplotlib and Pillow, not installed here: pip install matplotlib pillow "
                  "(Debian: sudo apt install python3-matplotlib python3-pil)")
 

@@ -27,7 +27,7 @@ class Sample:
 def _t(t):
     """(t, scalar): a float for one time, else an array. The node samples one time a tick, 10 ms
     apart, and each numpy call on a 0-d array costs ~1 us warm but 10-25 us on a core whose caches
-    the idle between ticks emptied (docs/install.md, "CPU budget"): one time is computed in floats."""
+    the idle between ticks emptied (docs/notes/cpu-budget.md, "CPU budget"): one time is computed in floats."""
     if isinstance(t, (float, int)):
         return float(t), True
     arr = np.asarray(t, dtype=float)

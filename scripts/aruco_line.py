@@ -1,4 +1,4 @@
-"""The camera-pose dry run's 1.6 Hz line (docs/control-lag.md, "Drag and the camera's 1.6 Hz line"):
+"""The camera-pose dry run's 1.6 Hz line (docs/notes/control-lag.md, "Drag and the camera's 1.6 Hz line"):
 lockstep flights of the Quick start's case (sih airframe, vision estimate, --pose aruco, the paper's
 disturbance), with variants: a name from VARIANTS or a JSON object {"name", "pose", "node", "control",
 "cam"} (node/control: config fields; cam: the simulated camera's, a diagnosis of the simulator only).

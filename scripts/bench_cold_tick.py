@@ -1,4 +1,4 @@
-"""What the same control tick costs warm and on a cold core (docs/install.md, "CPU budget").
+"""What the same control tick costs warm and on a cold core (docs/notes/cpu-budget.md, "CPU budget").
 
     python scripts/bench_cold_tick.py [--ticks 600] [--idle-ms 1 3 10]
 

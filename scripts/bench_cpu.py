@@ -1,4 +1,4 @@
-"""The node's CPU cost per flight second (docs/install.md, "CPU budget").
+"""The node's CPU cost per flight second (docs/notes/cpu-budget.md, "CPU budget").
 
     python scripts/bench_cpu.py [--pose sitl aruco] [--setup dry] [--runs 2] [--duration-s 30]
 
@@ -25,7 +25,7 @@ the link), "others" the rest of the process (with the camera: the pose worker, m
 
 `--idle-spinners`: a busy loop at SCHED_IDLE priority on every CPU while the runs fly. It runs
 only when nothing else would, so it takes no time from the node or the simulator, but no vCPU
-halts: on a VM whose idle vCPUs lose their caches (docs/install.md, "The cold tick") it shows what
+halts: on a VM whose idle vCPUs lose their caches (docs/notes/cpu-budget.md, "The cold tick") it shows what
 the node costs on a machine whose idle cores keep them. A diagnostic, not a way to fly.
 
 `--tree A B`: run the code of source folders A and B (copies of the repository, e.g. before and

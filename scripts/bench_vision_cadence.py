@@ -1,4 +1,4 @@
-"""The estimator's CPU per frame back to back vs at the camera's cadence (docs/install.md, "CPU budget").
+"""The estimator's CPU per frame back to back vs at the camera's cadence (docs/notes/cpu-budget.md, "CPU budget").
 
     python scripts/bench_vision_cadence.py [--frames 200] [--height-m 2.0 3.4] [--fps 40] [--blocks 4] [--full-dictionary]
         [--idle-spinners]

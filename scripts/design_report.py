@@ -1,4 +1,4 @@
-"""Tables and figures of docs/control-lag.md: describing-function predictions beside the per-axis simulation.
+"""Tables and figures of docs/notes/control-lag.md: describing-function predictions beside the per-axis simulation.
 
     python scripts/design_report.py [--figures docs/control-lag]
 

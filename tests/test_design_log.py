@@ -1,6 +1,6 @@
 """`clover-stsmc design --log`: the inner loop and the noise identified from a flight's own log, against
 what the simulated PX4 really has (the sih airframe's attitude step: t63 0.183 s, 9.1 % overshoot,
-docs/sitl-dirty.md; the px4-sih estimate's white part 7 mm), and the design's prediction of the
+docs/explanation/simulated-px4.md; the px4-sih estimate's white part 7 mm), and the design's prediction of the
 oscillation against the one the flight shows."""
 
 import pytest

@@ -4,7 +4,7 @@ disturbance state holds only what is left, and the law still cancels drag and di
 A point mass with linear drag (x'' = u - D x' + d), flown by the core at 100 Hz on poses at 50 Hz
 along a reference moving at 0.5 m/s: without the model the disturbance state learns -D v (a
 disturbance that follows the vehicle's own velocity, which the clean camera pose's fast observer
-then chases inside the loop: docs/control-lag.md, "Drag and the camera's 1.6 Hz line"); with it
+then chases inside the loop: docs/notes/control-lag.md, "Drag and the camera's 1.6 Hz line"); with it
 the state holds the disturbance alone, and the estimate handed to the law is the same total. Zero
 drag (the default) leaves the core as it was."""
 

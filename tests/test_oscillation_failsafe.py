@@ -128,7 +128,7 @@ def test_a_back_off_that_helps_is_taken_again(tmp_path):
 def test_a_cycle_that_survives_the_back_off_hands_over_to_loiter(tmp_path):
     """Gains for 16 times the paper's perturbation bound (L = 32): the cycle runs at the tilt limit
     and halving the gains hardly lowers it, so the node hands over to AUTO.LOITER with the reason,
-    keeps streaming until PX4 confirms, and exits 1 (docs/px4.md: a hand-over)."""
+    keeps streaming until PX4 confirms, and exits 1 (docs/reference/failsafes.md: a hand-over)."""
     r, log = fly(tmp_path, "hot", L=32.0)
     srv = r.server
     ev = events(log)

@@ -1,5 +1,5 @@
 """The node beside the Clover's own stack: through a real MAVLink router (MAVProxy), with a second
-client playing QGroundControl on the router's other endpoint (docs/clover-stack.md, topology b).
+client playing QGroundControl on the router's other endpoint (docs/howto/beside-the-clover-stack.md, topology b).
 
     simulated PX4 (thread) <-> MAVProxy (process) <-> clover-stsmc fly (process)
                                                  \\-> "QGroundControl" (pymavlink, thread)

@@ -856,7 +856,7 @@ class Node:
     def _control(self, now: float, hold: bool = False):
         # One vehicle's (1, .) arrays are built from constants where they can be: each small numpy
         # call costs 10-25 us on a core whose caches the idle between ticks emptied
-        # (docs/install.md, "CPU budget").
+        # (docs/notes/cpu-budget.md, "CPU budget").
         frozen = self._frozen()
         if hold and self.last_sp is not None:
             t_plan = self._hold_t

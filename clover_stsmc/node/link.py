@@ -84,7 +84,7 @@ def frame_v2(mav, cls, payload: bytes) -> bytes:
     """The unsigned MAVLink 2 frame of a message of class `cls` whose wire-order fields are packed
     in `payload` (cls.unpacker), with `mav`'s sequence number and ids: what pymavlink's pack
     writes (trailing zero bytes trimmed, one kept), without building its message object, header
-    object and CRC object (~50 us a message on a cold core, 100 a second; docs/install.md)."""
+    object and CRC object (~50 us a message on a cold core, 100 a second; docs/notes/cpu-budget.md)."""
     p = payload.rstrip(b"\0") or payload[:1]
     body = FRAME_HEADER_V2.pack(MAGIC_V2, len(p), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                                 cls.id & 0xFFFF, cls.id >> 16) + p
@@ -271,7 +271,7 @@ class Link:
             self.conn.mav.timesync_send(0, ts1)
         wanted = self._wanted_ids()
         # ATTITUDE, 100 a second, is read straight from its frame when no listener wants it: its
-        # decode into a pymavlink message cost ~90 us a message here (docs/install.md, "CPU budget").
+        # decode into a pymavlink message cost ~90 us a message here (docs/notes/cpu-budget.md, "CPU budget").
         fast_attitude, fast_local = self._fast_attitude, self._fast_local
         mav = self.conn.mav
         for _ in range(2000):  # reads: a datagram each on UDP, what is waiting on serial and TCP

@@ -31,7 +31,7 @@ class FlightLog:
     """Rows are kept as given and formatted when they are flushed, a second's worth at a time: the
     disk holds the same rows at the same moments, and the formatting (58 columns) runs as one warm
     loop instead of once per tick on a core whose caches the idle 10 ms between ticks emptied
-    (docs/install.md, "The cold tick": 55 -> 18 us a tick)."""
+    (docs/notes/cpu-budget.md, "The cold tick": 55 -> 18 us a tick)."""
 
     FLUSH_S = 1.0
 

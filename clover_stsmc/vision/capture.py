@@ -173,7 +173,7 @@ class SitlCamera:
     Each frame's pixels are received straight into the array handed on (recv_into: one copy,
     kernel to frame; no 1 MB receive buffer allocated per read, no growing and trimming of a byte
     buffer), and wait() wakes only once the rest of the frame is in (SO_RCVLOWAT), not at every
-    TCP segment of it: 0.2 ms a frame less at 320x240 (docs/install.md, "CPU budget")."""
+    TCP segment of it: 0.2 ms a frame less at 320x240 (docs/notes/cpu-budget.md, "CPU budget")."""
 
     name = "sitl"
     HEADER_SIZE = struct.calcsize(FRAME_HEADER)

@@ -2,7 +2,7 @@
 
 Each frame's pose went through some 60 small numpy calls (undistortion, residuals, the sigma's
 Jacobian and its 6x6 inverse): microseconds of work each, dominated by the calls themselves
-(docs/install.md, "CPU budget"). Here they are loops over the frame's few dozen corners. The
+(docs/notes/cpu-budget.md, "CPU budget"). Here they are loops over the frame's few dozen corners. The
 results equal the numpy ones to rounding (the order of the sums differs); `undistort` is
 OpenCV's own iteration (cv::undistortPoints, plumb_bob / rational / thin prism without tilt),
 to the bit.
@@ -200,7 +200,7 @@ def refine_pose(obj, img, R0, t0, max_iter, step_tol, decrease_tol):
     equations are singular. On the 199 tracked frames of the rendered helix it ends at a lower
     cost than OpenCV's call in every one (by 1e-11 to 5e-10 relative; OpenCV stops earlier),
     3 um and 3e-7 apart at most, in 4-5 iterations, 15 us against OpenCV's 80 (a cold core's
-    200; docs/install.md, "CPU budget")."""
+    200; docs/notes/cpu-budget.md, "CPU budget")."""
     R = R0.copy()
     t = t0.copy()
     cost = _sq_error(obj, img, R, t)

@@ -69,7 +69,7 @@ def _vec(v, nd=4):
 
 
 def pose_json(pose) -> dict | None:
-    """A VisionPose as JSON (the fields docs/vision.md lists); angles in degrees at this edge."""
+    """A VisionPose as JSON (the fields docs/reference/vision.md lists); angles in degrees at this edge."""
     if pose is None:
         return None
     return {
