@@ -52,9 +52,10 @@ class ControlConfig:
     c1: tuple = (1.5, 1.5, 3.0)
     # C per axis: the perturbation rate the super-twisting terms are sized for (k1 = 1.5 sqrt(C),
     # k2 = 1.1 C). The paper takes C = L; behind a lagged inner loop and a noisy estimate the cycle's
-    # amplitude grows with C (docs/control-lag.md), so x and y ship lower. z has no attitude loop
-    # behind it and tilts nothing: C 16 and c1 3 hold its sliding variable against PX4's estimate's
-    # vertical wander (0.8 m, 10 s), which C 2 left at 0.2 m/s: its error there 9.8 -> 6.5 cm.
+    # amplitude grows with C (docs/explanation/control-design.md, "Behind a real PX4"), so x and y
+    # ship lower. z has no attitude loop behind it and tilts nothing: C 16 and c1 3 hold its sliding
+    # variable against PX4's estimate's vertical wander (0.8 m, 10 s), which C 2 leaves at 0.2 m/s:
+    # its error there 9.8 -> 6.5 cm.
     # None: C = L.
     sta_rate_bound_mps3: tuple | None = (0.5, 0.5, 16.0)
     # The inner loop's lag the super-twisting terms look ahead by (control/stsmc.py); 0 on an axis:
@@ -66,7 +67,7 @@ class ControlConfig:
     # Per axis, m/s: inside |sigma| < boundary both super-twisting terms are linear (sqrt|sigma| ->
     # sigma / sqrt(boundary), sign -> sigma / boundary), so their small-signal gain is finite. The
     # square root's infinite slope at 0 is what kept a 1.8 Hz line on the SIH loop with a perfect
-    # estimate (docs/control-lag.md, "The boundary layer"); 0: the plain STA.
+    # estimate (docs/notes/control-lag.md, "The boundary layer"); 0: the plain STA.
     sta_boundary_m_s: tuple = (0.1, 0.1, 0.1)
     # Ceilings per axis for the observer's L and the STA's C while the pose is clean and the
     # observer falls behind (control/adaptation.py): gusts on a motion-capture pose. Equal to L
@@ -75,7 +76,7 @@ class ControlConfig:
     adaptive_sta_rate_bound_max_mps3: tuple | None = (1.0, 1.0, 16.0)
     # The airframe's linear drag per unit mass, 1/s per axis (PX4 SIH: SIH_KDV / SIH_MASS = 1): the
     # observer predicts with it, so it does not have to learn a disturbance that follows the vehicle's
-    # own velocity, which put a 1.6 Hz line in the camera dry run (docs/control-lag.md). 0: the drag
+    # own velocity, which put a 1.6 Hz line in the camera dry run (docs/notes/control-lag.md). 0: the drag
     # is left to the disturbance estimate. None (not given): a dry run and a campaign take the
     # simulated airframe's on x, y (with_airframe_drag); a real flight 0 (`clover-stsmc design` fits it).
     drag_per_s: tuple | None = None
@@ -83,7 +84,7 @@ class ControlConfig:
     # this x the innovations' white part, per axis, never below the configured eps (a clean pose
     # keeps that: control/adaptation.py). 0: the configured eps always. 1.5 on x, y: the dirty
     # tilt's margin (1.51 -> 1.42x the PID's over seeds 0-6) bought with the paper case's RMS
-    # (11.6 -> 13.5 cm), whose 0.2x target no width reaches (docs/control-lag.md).
+    # (11.6 -> 13.5 cm), whose 0.2x target no width reaches (docs/notes/control-lag.md).
     eps_per_white_noise: tuple = (1.5, 1.5, 1.0)
     # Per axis, m: the least eps the observer's disturbance channel takes (L's own width, a few um,
     # where this is smaller). z: 2 cm, with which the vertical law's higher C (16) does not chatter

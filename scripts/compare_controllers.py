@@ -1,5 +1,5 @@
 """The default helix flown by the STSMC (two gain sets) and by PX4's PID on the simulated PX4, and
-issue 12's "Must show" targets checked against the figures.
+the law's targets against the PID (tilt, the 0.5-3 Hz line, RMS; `check`) checked against the figures.
 
     python scripts/compare_controllers.py [--seeds 0 1 2] [--cases dirty,paper,wind,clean] [--out DIR]
                                           [--estimator px4-sih,vision]
@@ -16,7 +16,7 @@ is printed at the end). Cases:
           each, the case then named dirty-vision etc.;
 * paper:  the same with --paper-disturbance;
 * wind:   --estimator truth --airframe sih, wind (2, 1, 0) m/s, gusts std (1, 1, 0.5) m/s;
-* clean:  plain `fly --sitl` (truth, clover4: today's dry run).
+* clean:  plain `fly --sitl` (truth, clover4: the default dry run).
 
 Per flight (FLY rows after 3 s of climb-in, as tests/test_limit_cycle.py): RMS on the position the
 node was given and on the truth; the 3-D RMS of PX4's published position (the log's meas_*) against
@@ -53,10 +53,10 @@ SKIP_S = 3.0  # the climb's first seconds are a transient
 # Gain sets, as a user writes them in --config (control: gains:, each (x, y, z)). Explicit, so the
 # table means the same thing whatever the shipped defaults are.
 GAIN_SETS = {
-    # the paper's design at L = 2: k1 = 1.5 sqrt(L), k2 = 1.1 L, no lead, no linear terms (the defaults before issue 12)
+    # the paper's design at L = 2: k1 = 1.5 sqrt(L), k2 = 1.1 L, no lead, no linear terms (the paper's defaults)
     "L2": {"k1": [2.1213203, 2.1213203, 2.1213203], "k2": [2.2, 2.2, 2.2], "lead": [0.0, 0.0, 0.0], "beta": [0, 0, 0],
            "boundary_m_s": [0, 0, 0]},
-    # docs/control-lag.md's first design (C = 0.27 on x, y, from the describing function without a lead)
+    # docs/notes/control-lag.md's first design (C = 0.27 on x, y, from the describing function without a lead)
     "C0.27": {"k1": [0.78, 0.78, 2.12], "k2": [0.30, 0.30, 2.2], "lead": [0.0, 0.0, 0.0], "beta": [0, 0, 0],
               "boundary_m_s": [0, 0, 0]},
     # the shipped law's parts one at a time: the lead alone at L2's gains; C = 0.5 with the lead
@@ -64,7 +64,7 @@ GAIN_SETS = {
                 "beta": [0, 0, 0], "boundary_m_s": [0, 0, 0]},
     "C0.5-lead": {"k1": [1.06, 1.06, 2.12], "k2": [0.55, 0.55, 2.2], "lead": [0.15, 0.15, 0.0], "beta": [0, 0, 0],
                   "boundary_m_s": [0, 0, 0]},
-    # the law of the previous step: C 0.5, lead, beta 2, no boundary layer, fixed L and C (explicit k1, k2)
+    # the shipped law's first parts alone: C 0.5, lead, beta 2, no boundary layer, fixed L and C (explicit k1, k2)
     "C0.5-lead-beta": {"k1": [1.06, 1.06, 2.12], "k2": [0.55, 0.55, 2.2], "lead": [0.15, 0.15, 0.0],
                        "beta": [2, 2, 0], "boundary_m_s": [0, 0, 0]},
     # the shipped law with fixed L and C (no adaptation): what the boundary layer alone does
@@ -77,8 +77,9 @@ GAIN_SETS = {
     # the observer predicting with the airframe's linear drag (SIH: 1/s) on x, y and on z too
     "drag1": {"drag": [1.0, 1.0, 0.0]},
     "drag1z": {"drag": [1.0, 1.0, 1.0]},
-    # issue 12's last pass, one part at a time: the law before it (no drag model, no blend, z as x, y
-    # were, the observer's eps fixed), then each part added; the last is the shipped law
+    # the drag model, the velocity blend and the vertical law one part at a time, from a law without them
+    # (no drag model, no blend, z with x and y's c1 and C, the observer's eps fixed); +z is the shipped
+    # law but the observer's eps fixed
     "before-drag": {"drag": [0.0, 0.0, 0.0], "vblend": 0.0, "c1": [1.5, 1.5, 1.5], "C": [0.5, 0.5, 2.0],
                     "adaptC": [1.0, 1.0, 2.0], "boundary": [0.1, 0.1, 0.0], "epsw": [0, 0, 0], "epsmin": [0, 0, 0]},
     "+drag": {"drag": None, "vblend": 0.0, "c1": [1.5, 1.5, 1.5], "C": [0.5, 0.5, 2.0],
@@ -91,8 +92,8 @@ GAIN_SETS = {
     "lead0.3": {"lead": [0.3, 0.3, 0.0]},
     # the campaign's --tune pick on seed 2028 (docs/campaigns.md): C 1 on x, y, its ceiling twice that
     "C1": {"C": [1.0, 1.0, 16.0], "adaptC": [2.0, 2.0, 16.0]},
-    # the observer's layer at 1 and 2 x the white part on x, y (1.5 shipped since the session after
-    # issue 12's last pass: the paper case against the dirty tilt, docs/control-lag.md)
+    # the observer's layer at 1 and 2 x the white part on x, y (1.5 shipped: the paper case against the
+    # dirty tilt, docs/notes/control-lag.md, "A wider layer for the tilt's margin")
     "epsw1": {"epsw": [1.0, 1.0, 1.0]},
     "epsw2": {"epsw": [2.0, 2.0, 1.0]},
     # PX4's position alone (no velocity blend) and the blend's crossover
@@ -105,7 +106,7 @@ GAIN_SETS = {
     "b0-e10-z": {"vblend": 0.0, "epsest": [0.01, 0.01, 0.03]},
     "b0-C0.35": {"vblend": 0.0, "C": [0.35, 0.35, 16.0]},
     "b0-L1": {"vblend": 0.0, "L": [1.0, 1.0, 2.0]},
-    "shipped": None,  # no --config: whatever config.py ships (docs/control-lag.md, "The shipped law")
+    "shipped": None,  # no --config: whatever config.py ships (docs/explanation/control-design.md, "The shipped law")
 }
 # set keys outside control.gains
 CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3", "c1": "c1", "beta": "sta_linear_beta",
@@ -114,7 +115,7 @@ CONTROL_KEYS = {"lead": "inner_loop_lead_s", "L": "disturbance_rate_bound_mps3",
                 "epsw": "eps_per_white_noise", "epsmin": "smoothing_min_m",
                 "epsest": "estimate_eps_min_m"}
 NODE_KEYS = {"vblend": "pose_velocity_blend_rad_s"}  # set keys under node:
-WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=(1.0, 1.0, 0.5))  # issue 12's per-axis std
+WIND = DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0), gust_std_mps=(1.0, 1.0, 0.5))  # gusts: per-axis std
 CASES = {
     # name: (scenario, pose, CLI flags)
     "dirty": (Scenario(airframe="sih", estimator=MODELS["px4-sih"]), "mavlink",
@@ -303,7 +304,7 @@ def mean(rows, case, ctrl, key):
 
 
 def check(rows, sets):
-    """Issue 12's "Must show" criteria, on the seed-mean figures."""
+    """The law's targets against the PID (tilt, the 0.5-3 Hz line, RMS), on the seed-mean figures."""
     lines = []
 
     def verdict(ok):

@@ -1,5 +1,5 @@
 """control/adaptation.py: the observer's L rises on a clean pose whose disturbance moves fast, and only
-there; and issue 12's wind helix (truth estimate, SIH, 2/1/0 m/s with 1/1/0.5 m/s gusts) meets its
+there; and the wind helix (truth estimate, SIH, 2/1/0 m/s with 1/1/0.5 m/s gusts) holds its RMS to
 6 cm because of it."""
 
 from dataclasses import replace
@@ -115,18 +115,18 @@ def test_explicit_gains_or_null_ceilings_switch_it_off():
 HELIX = Mission("helix", radius_m=1.0, pitch_m=0.1, omega_rad_s=0.5, altitude_m=2.0, duration_s=30.0)
 WIND = Scenario(airframe="sih", disturbance=DisturbanceConfig(wind_ned_mps=(2.0, 1.0, 0.0),
                                                               gust_std_mps=(1.0, 1.0, 0.5)))
-# The node on the simulator's truth (--pose sitl), as the issue's wind case and docs/control-lag.md's
-# table fly it. On PX4's LOCAL_POSITION_NED of the truth at 30 Hz (--pose mavlink) the same helix
-# is 0.3-1 cm worse: seeds 0-2 6.05 / 7.15 / 6.49 cm with the drag model, 5.92 / 6.57 / 6.22 without
-# (this test flew that path on seed 0 alone before the drag model, at 5.92).
+# The node on the simulator's truth (--pose sitl), as the wind case of scripts/compare_controllers.py
+# and docs/notes/control-lag.md's table fly it. On PX4's LOCAL_POSITION_NED of the truth at 30 Hz
+# (--pose mavlink) the same helix is 0.3-1 cm worse: seeds 0-2 6.05 / 7.15 / 6.49 cm with the drag
+# model, 5.92 / 6.57 / 6.22 without.
 CFG = Config(node=NodeConfig(pose="sitl", oscillation_tilt_rms_deg=0.0))
 FIXED = ControlConfig(adaptive_rate_bound_max_mps3=None, adaptive_sta_rate_bound_max_mps3=None)
 
 
-def test_the_wind_helix_meets_issue_12s_6_cm(tmp_path):
-    """Issue 12: helix in wind on the truth estimate, RMS <= 6 cm and tilt p95 <= 1.3x the PID's.
-    With fixed gains (the law before the adaptation) it failed: 13.1 cm (seeds 0-1: 13.1, the
-    tilt 1.2x); adapted 5.1 cm. On the truth at the simulator's rate, seed 0: 5.17 cm shipped
+def test_the_wind_helix_tracks_within_6_cm(tmp_path):
+    """The helix in wind on the truth estimate: RMS <= 6 cm and tilt p95 <= 1.3x the PID's. The
+    adaptation buys it: with fixed gains the RMS is 13.1 cm (seeds 0-1: 13.1, the tilt 1.2x);
+    adapted 5.1 cm. On the truth at the simulator's rate, seed 0: 5.17 cm shipped
     (5.13 without the drag model), 12.3 with fixed gains."""
     m = {}
     for name, control, law in (("pid", ControlConfig(), "pid"), ("shipped", ControlConfig(), "stsmc"),

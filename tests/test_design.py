@@ -14,12 +14,12 @@ from clover_stsmc.control.observer import ObserverState, hosmo_update
 from clover_stsmc.oscillation import band_rms, spectral_peak
 
 G = 9.80665
-DEFAULT = AxisGains.from_bound(2.0)  # today's defaults: L = 2 for everything (gains.py)
+DEFAULT = AxisGains.from_bound(2.0)  # the paper's design at L = 2: every gain from the bound (gains.py)
 PX4_LAG = LagModel.second_order_from_step(0.195, 0.09)  # real SIH: t63 0.19-0.20 s, 8-10 % overshoot
-PX4_NOISE = NoiseModel()  # EKF2: 0.15 m / 5 s Gauss-Markov + 7 mm white at 50 Hz (issue 12)
+PX4_NOISE = NoiseModel()  # EKF2: 0.15 m / 5 s Gauss-Markov + 7 mm white at 50 Hz, as measured on PX4 SIH
 SMOOTH_NOISE = NoiseModel(slow_order=2, pose_delay_s=0.02)  # an EKF's error is smooth below ~1 s
 CLEAN = NoiseModel(0.0, 0.0, 5.0)
-RECOMMENDED = design_gains(PX4_LAG, SMOOTH_NOISE).gains  # docs/control-lag.md: C = 0.27, k1 0.78, k2 0.30
+RECOMMENDED = design_gains(PX4_LAG, SMOOTH_NOISE).gains  # docs/notes/control-lag.md: C = 0.27, k1 0.78, k2 0.30
 
 
 def fly(gains, lag=PX4_LAG, noise=PX4_NOISE, dist=(0.0, 0.0), seed=3):

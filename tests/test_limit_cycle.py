@@ -1,16 +1,17 @@
-"""Issue 12, reproduced and fixed. On a simulated PX4 as dirty as the real one (EKF2-like estimate in
-LOCAL_POSITION_NED, the SIH quad and its inner loop) the super-twisting loop with the paper's law
-(C = L = 2, the defaults before issue 12, flown by the node as the field flew it: PX4's position as
-published) limit-cycles like it did on a real PX4 v1.15.4 SIH, while PX4's own PID on the same run
-does not; the shipped law does not.
-`limit_cycle_violations` states issue 12's property; the paper's law must violate it by a wide
-margin (if it stops doing so, the simulator has gone clean and the fix's test proves nothing). The
-shipped law tracks better than half the PID's error and holds the issue's tilt bound, 1.5x the
-PID's (measured 1.46x on this seed: 7.5 against 5.1 deg); its 0.5-3 Hz line is held to under a
-third of the paper's law's and to 5x (measured 3.4x, the issue's 3x not met; the PID's own 2.1x).
-Before the fix the shipped defaults were the paper's law, so `test_the_shipped_law_does_not_limit_cycle`
-failed (3.4x the tilt, the 91x line at 1.0 Hz); before issue 12's last pass (no drag model, no
-velocity blend, the observer's eps fixed) the shipped law's tilt was 2.0x, over the 1.5x bound.
+"""The limit cycle behind a real PX4's lagged inner loop, on the simulated PX4. On a simulated PX4 as
+dirty as the real one (EKF2-like estimate in LOCAL_POSITION_NED, the SIH quad and its inner loop)
+the super-twisting loop with the paper's law (C = L = 2, the paper's defaults, flown on PX4's
+position as published, as a real flight flies it) limit-cycles as it does on a real PX4 v1.15.4
+SIH, while PX4's own PID on the same run does not; the shipped law does not either.
+`limit_cycle_violations` states the property a law that does not chatter must have; the paper's law
+must violate it by a wide margin (if it stops doing so, the simulator has gone clean and the test
+of the shipped law proves nothing). The shipped law tracks better than half the PID's error and
+holds the tilt bound, 1.5x the PID's (measured 1.46x on this seed: 7.5 against 5.1 deg); its
+0.5-3 Hz line is held to under a third of the paper's law's and to 5x (measured 3.4x, over the 3x
+target; the PID's own 2.1x). The paper's law as the shipped defaults fails
+`test_the_shipped_law_does_not_limit_cycle` (3.4x the tilt, the 91x line at 1.0 Hz); without the
+drag model, the velocity blend and the observer's eps sized to the noise the law's tilt is 2.0x,
+over the 1.5x bound.
 """
 
 from dataclasses import replace
@@ -36,11 +37,11 @@ LAWS = {  # (control, node overrides)
     "shipped": (ControlConfig(), {}),
 }
 
-TILT_RATIO_MAX = 1.5  # issue 12: stsmc tilt-setpoint p95 <= 1.5x PID's on the same run
+TILT_RATIO_MAX = 1.5  # stsmc tilt-setpoint p95 <= 1.5x PID's on the same run
 PEAK_RATIO_MAX = 3.0  # no line in u between 0.5 and 3 Hz above 3x the band's median level
-SHIPPED_TILT_RATIO_MAX = TILT_RATIO_MAX  # the issue's bound (measured 1.46x on this seed)
+SHIPPED_TILT_RATIO_MAX = TILT_RATIO_MAX  # the same bound (measured 1.46x on this seed)
 SHIPPED_PEAK_SHARE_MAX = 0.3  # its line against the paper's law's
-SHIPPED_PEAK_RATIO_MAX = 5.0  # and in itself (measured 3.4x; the issue's 3x is not met)
+SHIPPED_PEAK_RATIO_MAX = 5.0  # and in itself (measured 3.4x, over PEAK_RATIO_MAX's 3x)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +62,8 @@ def flights(tmp_path_factory):
 
 def limit_cycle_violations(st: dict, pid: dict, tilt_ratio_max: float = TILT_RATIO_MAX,
                            peak_ratio_max: float = PEAK_RATIO_MAX) -> list[str]:
-    """What a controller that does not chatter on a real loop must satisfy (issue 12, "Must show")."""
+    """What a controller that does not chatter on a real loop must satisfy: its tilt-setpoint p95 and u's
+    strongest 0.5-3 Hz line within the bounds."""
     bad = []
     if st["tilt_sp_p95_deg"] > tilt_ratio_max * pid["tilt_sp_p95_deg"]:
         bad.append(f"tilt-setpoint p95 {st['tilt_sp_p95_deg']:.1f} deg > {tilt_ratio_max}x the PID's "
@@ -108,7 +110,7 @@ def test_no_cycle_behind_the_sih_loop_on_a_perfect_estimate(tmp_path):
     """Without the boundary layer (`sta_boundary_m_s: [0, 0, 0]`) this failed: a 1.8 Hz line at 24x
     the band's median and a tilt p95 1.7x the PID's (6.0 vs 3.5 deg), the square root's infinite
     slope at sigma = 0 against the loop's second-order phase; with it: 6x and 1.3x (4.7 deg).
-    Today (seed 0): neither layer nor drag model 13.5x at 1.9 Hz, 5.9 deg (1.69x); the layer alone
+    On seed 0: neither layer nor drag model 13.5x at 1.9 Hz, 5.9 deg (1.69x); the layer alone
     4.3x, 4.9 deg; the drag model alone 11.3x, 5.0 deg; both (shipped) 9.6x at 1.6 Hz, 4.4 deg
     (1.26x), u TV 1.2 /s against 1.9 with the layer alone: less in the band, on a lower floor."""
     m = {}

@@ -1,4 +1,4 @@
-"""The oscillation failsafe (issue 12, point 4), flown: node and simulated PX4 in lockstep over real
+"""The oscillation failsafe, flown: node and simulated PX4 in lockstep over real
 UDP. On the dirty sitl (px4-sih estimate, sih airframe) the super-twisting loop limit-cycles; the
 node must notice it in flight, back its gains off, and if the cycle survives that, hand the vehicle
 to PX4's AUTO.LOITER with the reason, streaming until PX4 confirms. A clean flight must never trip it.
@@ -26,7 +26,7 @@ THRESHOLD_DEG = NodeConfig().oscillation_tilt_rms_deg
 def fly(tmp_path, name, L=2.0, scenario=DIRTY, failsafe=True):
     """L: the paper's law (C = L, no lead, no linear terms) for that bound, which limit-cycles on the
     dirty sitl; None: the shipped law."""
-    # PX4's position as published (no velocity blend: the node the field flew), whose noise keeps the
+    # PX4's position as published (no velocity blend, as a real flight flies it), whose noise keeps the
     # paper's law cycling; blended, its band RMS dips under the limit between bursts
     node = NodeConfig(pose="mavlink", oscillation_tilt_rms_deg=THRESHOLD_DEG if failsafe else 0.0,
                       pose_velocity_blend_rad_s=0.0)
@@ -78,7 +78,7 @@ def test_the_nodes_one_vehicle_detector_is_the_array_detector():
 
 
 def test_a_limit_cycle_is_backed_off_in_flight(tmp_path):
-    """The paper's law at L = 2 (the defaults before issue 12) limit-cycles on the dirty sitl: the node backs off
+    """The paper's law at L = 2 (the paper's defaults) limit-cycles on the dirty sitl: the node backs off
     and the flight ends as planned, with less tilt than the same flight without the failsafe."""
     r, log = fly(tmp_path, "on")
     off, off_log = fly(tmp_path, "off", failsafe=False)

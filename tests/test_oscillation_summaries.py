@@ -1,4 +1,4 @@
-"""Oscillation as a first-class metric (issue 12, point 4) in the campaign: its CSV and summary table
+"""Oscillation as a first-class metric in the campaign: its CSV and summary table
 report the tilt-setpoint p95, the control's total variation and u's strongest 0.5-3 Hz line per
 flight, computed over all flights of a batch at once, and `--tune` bounds them."""
 
@@ -46,8 +46,8 @@ def test_every_flight_has_its_oscillation_figures(flown):
     print({k: (calm[k], hot[k]) for k in ("tilt_p95_deg", "median_tv", "peak_ratio", "peak_hz", "p95_cm")},
           rows[("pid", None)]["tilt_p95_deg"])
     # super-twisting gains for 128x the rate: a limit cycle at the tilt limit, with a line in the band
-    # (TV 4x, not 5x since the vertical law of issue 12's last pass: its thrust's noise moves the calm
-    # flights' horizontal acceleration too, calm TV 37 -> 48 /s on this lead-less law, hot 194 -> 217)
+    # (TV 4x, not 5x: the vertical law's thrust noise moves the calm flights' horizontal acceleration
+    # too, calm TV 48 /s on this lead-less law against 37 without it, hot 217 against 194)
     assert hot["tilt_p95_deg"] > 3 * calm["tilt_p95_deg"] and hot["median_tv"] > 4 * calm["median_tv"]
     assert hot["peak_ratio"] > 10
     text = summary_table(list(rows.values()))

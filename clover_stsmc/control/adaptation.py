@@ -2,9 +2,10 @@
 
 Why: one fixed L cannot serve both worlds the node flies in. On an estimate as noisy as PX4's EKF2
 (white ~8 mm in the innovations, a wandering slow error) L is what transmits the noise into the
-tilt (L 4: tilt p95 14.6 deg against 10.4 at L 2, docs/control-lag.md); on a clean pose (motion
-capture, a simulator's truth) in gusty wind, L 2 leaves the disturbance estimate behind (13 cm RMS
-on issue 12's wind helix, 4.9 cm at L 8 with C 1); and on a clean pose in calm air L 8 is worse
+tilt (L 4: tilt p95 14.6 deg against 10.4 at L 2, docs/notes/control-lag.md, "L measured on a clean
+pose"); on a clean pose (motion capture, a simulator's truth) in gusty wind, L 2 leaves the
+disturbance estimate behind (13 cm RMS on the wind helix: 2, 1, 0 m/s mean, 1, 1, 0.5 m/s gusts;
+4.9 cm at L 8 with C 1); and on a clean pose in calm air L 8 is worse
 than L 2 (tilt 2.6 -> 6.4 deg on the clean helix: the observer's own discrete chattering).
 
 L is by definition a bound on the disturbance's rate (gains.py). So it is measured, where it can be:
@@ -14,7 +15,7 @@ L is by definition a bound on the disturbance's rate (gains.py). So it is measur
   1-2.5 mm); on a noisy pose nothing is measured and L stays the configured one;
 * on a clean pose the disturbance estimate's rate (low-passed over RATE_TAU_S) is peak-held with a
   decay over FALL_S, and L is RATE_MARGIN times it, between the configured L and its ceiling
-  (a calm clean helix flies as with fixed L: the same RMS and tilt to 0.1; issue 12's wind helix,
+  (a calm clean helix flies as with fixed L: the same RMS and tilt to 0.1; the wind helix,
   gusts of 1 m/s std, holds 3-5 m/s^3: L at its ceiling).
 
 * on a noisy pose the observer's boundary layer eps (sat(e / eps) in its disturbance channel, the
@@ -23,8 +24,9 @@ L is by definition a bound on the disturbance's rate (gains.py). So it is measur
   layer's, where a sign function dithered by the noise is a linear channel whose gain the noise
   sets (about lambda3 / sigma) and whose output carries it into the tilt. On PX4's EKF2 (white
   8.5-9.3 mm; eps_per_white 1: eps the noise's own std): dirty tilt 9.0 -> 7.0 deg, under the
-  paper's disturbance the RMS 9.5 -> 11.6 cm (docs/control-lag.md). A clean pose keeps its
-  configured eps: 1 cm fixed took issue 12's wind helix from 5.6 to 15.1 cm.
+  paper's disturbance the RMS 9.5 -> 11.6 cm (docs/notes/control-lag.md, "PX4's estimate: its
+  velocity, a layer the noise's size, and the vertical axis"). A clean pose keeps its configured
+  eps: a fixed 1 cm would take the wind helix from 5.6 to 15.1 cm.
 
 Like Shtessel, Taleb and Plestan's adaptive super-twisting (Automatica 48(5), 2012) the gains rise
 fast and fall slowly; unlike it the variable is the quantity L bounds, so there is no threshold on

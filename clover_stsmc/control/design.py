@@ -1,4 +1,4 @@
-"""Gain design with the inner loop's lag and the measurement noise in (issue 12, point 3).
+"""Gain design with the inner loop's lag and the measurement noise in.
 
 Pure and I/O-free. Everything is per axis; arrays of shape (N,) describe N
 candidates (gains, lags, seeds) at once.
@@ -33,7 +33,7 @@ anchored observer add a delay of about 1.5 control periods, which we fold into
 G (``predict_cycle``). Measurement noise dithers the STA: with the EKF's noise
 the cycle is quenched and a noise-driven resonance near the same frequency
 remains; ``predict_chatter`` predicts both with dual-input describing
-functions. docs/control-lag.md has the derivation and the figures.
+functions. docs/notes/control-lag.md has the derivation and the figures.
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ def _step_t63(zeta: float, wn: float) -> float:
 class NoiseModel:
     """Position measurement noise per axis: a slow Gauss-Markov part and a white part, at the pose rate.
 
-    Defaults: EKF2 on PX4 SIH, measured in flight (issue 12): 0.09-0.20 m with 3-7 s correlation
+    Defaults: EKF2 on PX4 SIH, measured in flight: 0.09-0.20 m with 3-7 s correlation
     horizontally, about 7 mm white at the 50 Hz message rate."""
 
     white_std_m: float = 0.007

@@ -54,10 +54,10 @@ MAX_MEAS_PERIOD_S = 0.2  # a gap longer than this is a dropout, not the stream's
 LATE_PERIODS = 2.5  # measurements this many intervals overdue are missing
 RESYNC_VEL_WINDOW_S = (0.01, 0.3)  # two poses this far apart give a usable velocity
 RESYNC_MAX_SPEED_MPS = 5.0  # and a faster one is the pose stream's step, not the vehicle's motion
-# A committed correction holds the innovation for two intervals of the stream, and at most this,
-# as the node's observer did at 5 fps: held two intervals of a 5 fps camera (0.4 s) it overshoots
-# (fault matrix: 57 cm off, 22 cm capped). At 40 fps the old node held it 0.1 s too; two intervals
-# fly the same there (occlusion row 5.7 cm either way, once the pose stream has no 0.3 s holes).
+# A committed correction holds the innovation for two intervals of the stream, and at most this:
+# held two intervals of a 5 fps camera (0.4 s) it overshoots (fault matrix: 57 cm off, 22 cm with
+# the 0.1 s cap). At 40 fps two intervals (0.05 s) and 0.1 s fly the same (occlusion row 5.7 cm
+# either way, on a pose stream without 0.3 s holes).
 COMMIT_CORRECTION_S = 0.1
 
 
