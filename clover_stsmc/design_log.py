@@ -57,10 +57,11 @@ def _series(cols: dict, name: str, idx) -> np.ndarray:
 
 
 def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: float = 0.5,
-                        eps_per_white: float = 0.0) -> LogDesign:
+                        eps_per_white: float = 0.0, eps_estimate_min: float = 0.0) -> LogDesign:
     """read_log's columns of a flight -> the identification and the design (pure). eps_per_white:
     the configuration's `eps_per_white_noise` on x, y, so that the prediction is of the observer's
-    layer as it flew (control/adaptation.py widens it on a noisy pose), not of the configured eps."""
+    layer as it flew (control/adaptation.py widens it on a noisy pose), not of the configured eps;
+    eps_estimate_min: the layer's floor when the flight flew on an estimator's pose (flown_eps_floor)."""
     missing = [c for c in NEEDED if c not in cols]
     if missing:
         raise UserError(f"the log has no {', '.join(missing)} column(s): it was written before the node logged "
@@ -100,7 +101,8 @@ def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: flo
     noise = D.NoiseModel(white_std_m=float(np.mean([n.white_std_m for n in per_axis])),
                          slow_std_m=float(np.mean([n.slow_std_m for n in per_axis])),
                          pose_rate_hz=1.0 / float(np.mean(dts)), slow_order=2)
-    lead, flown, flown_pred, des = _design_for(first, second, noise, flown, u_std_bound_mps2, eps_per_white)
+    lead, flown, flown_pred, des = _design_for(first, second, noise, flown, u_std_bound_mps2, eps_per_white,
+                                               eps_estimate_min)
     u = np.stack([_series(cols, "u_x_mps2", idx), _series(cols, "u_y_mps2", idx)])
     u = u[:, np.all(np.isfinite(u), axis=0)]
     dt = float(np.median(np.diff(t)))
@@ -110,7 +112,7 @@ def design_from_columns(cols: dict, flown: D.AxisGains, *, u_std_bound_mps2: flo
 
 
 def _design_for(first: D.LagFit, second: D.LagFit, noise: D.NoiseModel, flown: D.AxisGains,
-                u_std_bound_mps2: float, eps_per_white: float):
+                u_std_bound_mps2: float, eps_per_white: float, eps_estimate_min: float = 0.0):
     """(lead, the flown gains with their layer as it flew, their prediction, the design) for an
     identified loop and noise: the lead is the first-order fit's tau plus its delay, the lag the
     better-fitting model."""
@@ -121,7 +123,9 @@ def _design_for(first: D.LagFit, second: D.LagFit, noise: D.NoiseModel, flown: D
     # that sets most of the tilt on PX4's EKF2 (docs/notes/control-lag.md): with the widened layer in it,
     # it would pass C 1.4 on the dirty dry run, where C 1 already costs 1.54x the PID's tilt.
     base = replace(flown, lead_s=lead)
-    flown = replace(flown, eps_m=max(float(flown.eps_m), ADAPT.noise_sized_eps(eps_per_white, noise.white_std_m)))
+    estimate = eps_estimate_min > 0.0
+    eps = max(float(flown.eps_m), ADAPT.noise_sized_eps(eps_per_white, noise.white_std_m, estimate), eps_estimate_min)
+    flown = replace(flown, eps_m=eps)
     flown_pred = D.predict_chatter(flown, lag, noise)
     des = D.design_gains(lag, noise, u_std_bound_mps2=u_std_bound_mps2, c1=float(flown.c1), lead_s=lead,
                          base=base)
@@ -149,6 +153,13 @@ def _fit_drag(cols: dict, idx) -> tuple | None:
 def flown_eps_per_white(cfg) -> float:
     """x's `eps_per_white_noise` when the observer's channel is sat() (a sign() has no layer)."""
     return float(cfg.control.eps_per_white_noise[0]) if cfg.control.smoothing == "sat" else 0.0
+
+
+def flown_eps_floor(cfg) -> float:
+    """x's `estimate_eps_min_m` when the node flew on PX4's published position (pose: mavlink) with
+    a sat() channel: the observer's layer never went below it there (control/adaptation.py)."""
+    on_estimate = cfg.node.pose == "mavlink" and cfg.control.smoothing == "sat"
+    return float(cfg.control.estimate_eps_min_m[0]) if on_estimate else 0.0
 
 
 def flown_axis_gains(cfg) -> D.AxisGains:
@@ -204,7 +215,7 @@ def main(log_path, config_path=None, u_std_bound_mps2: float = 0.5) -> int:
     from .node.log import read_log
     cfg = load_config(config_path)
     d = design_from_columns(read_log(log_path), flown_axis_gains(cfg), u_std_bound_mps2=u_std_bound_mps2,
-                            eps_per_white=flown_eps_per_white(cfg))
+                            eps_per_white=flown_eps_per_white(cfg), eps_estimate_min=flown_eps_floor(cfg))
     print("\n".join(report(d, cfg)))
     return 0
 
@@ -223,7 +234,7 @@ class ULogDesign:
 
 
 def design_from_ulog(log: dict, flown: D.AxisGains, *, u_std_bound_mps2: float = 0.5,
-                     eps_per_white: float = 0.0) -> ULogDesign:
+                     eps_per_white: float = 0.0, eps_estimate_min: float = 0.0) -> ULogDesign:
     """ulog.load's topics -> the identification and the design. The design's noise is the
     horizontal axes' mean: with ground truth the estimate's error itself, its slow part whole;
     without, what a 1 s quadratic does not follow, as --log's innovations a lower bound."""
@@ -235,7 +246,7 @@ def design_from_ulog(log: dict, flown: D.AxisGains, *, u_std_bound_mps2: float =
     noise = D.NoiseModel(white_std_m=float(np.mean(est.white_m[:2])), slow_std_m=float(np.mean(est.slow_m[:2])),
                          pose_rate_hz=1.0 / U.POSITION_DT_S, slow_order=2)
     lead, flown, flown_pred, des = _design_for(fit.first_order, fit.second_order, noise, flown, u_std_bound_mps2,
-                                               eps_per_white)
+                                               eps_per_white, eps_estimate_min)
     use = np.flatnonzero(data.use)
     u = U.setpoint_acceleration(data)[:, use[0]:use[-1] + 1]
     measured = float(np.mean(band_rms(u, float(data.t[1] - data.t[0]))))
@@ -301,6 +312,6 @@ def main_ulog(ulog_path, config_path=None, u_std_bound_mps2: float = 0.5) -> int
 
     cfg = load_config(config_path)
     u = design_from_ulog(U.load(ulog_path), flown_axis_gains(cfg), u_std_bound_mps2=u_std_bound_mps2,
-                         eps_per_white=flown_eps_per_white(cfg))
+                         eps_per_white=flown_eps_per_white(cfg), eps_estimate_min=flown_eps_floor(cfg))
     print("\n".join(report_ulog(u, cfg)))
     return 0

@@ -7,7 +7,7 @@ import pytest
 
 from clover_stsmc.cli import main
 from clover_stsmc.config import Config, NodeConfig
-from clover_stsmc.design_log import design_from_columns, flown_axis_gains, flown_eps_per_white
+from clover_stsmc.design_log import design_from_columns, flown_axis_gains, flown_eps_floor, flown_eps_per_white
 from clover_stsmc.errors import UserError
 from clover_stsmc.node.log import read_log
 from clover_stsmc.node.mission import Mission
@@ -26,19 +26,21 @@ def dirty_log(tmp_path_factory):
 
 
 def test_the_log_identifies_the_simulated_inner_loop_and_noise(dirty_log):
-    d = design_from_columns(read_log(dirty_log), flown_axis_gains(Config()), eps_per_white=flown_eps_per_white(Config()))
+    cfg = Config(node=NodeConfig(pose="mavlink"))
+    d = design_from_columns(read_log(dirty_log), flown_axis_gains(cfg), eps_per_white=flown_eps_per_white(cfg),
+                            eps_estimate_min=flown_eps_floor(cfg))
     t63, _, overshoot = d.second_order.model.step_figures()
     print(d.first_order, d.second_order, t63, overshoot, d.noise, d.flown_prediction.u_std_mps2, d.measured_band_mps2)
     assert d.second_order.r2 > 0.95
     assert 0.15 < t63 < 0.25 and 0.04 < overshoot < 0.16  # the sitl's step, plus the telemetry's age
-    assert 0.004 < d.noise.white_std_m < 0.012  # px4-sih's 7 mm
+    # px4-sih's 2 mm white, plus what the identification's high-pass leaves of the slow error
+    assert 0.0015 < d.noise.white_std_m < 0.006
     assert 0.1 < d.lead_s < 0.3
     # the describing functions' oscillation of u for the gains that flew (the observer's layer as
-    # wide as it flew: 1.5 x the white part), against the log's. The model errs high: it takes the
-    # published position's white part (7 mm) for the observer's input, which the velocity blend
-    # cuts to about 1 mm, and not the estimate's slow motion, which the innovations do not show
-    # (0.31 against 0.23 m/s^2; with the configured um layer it said 0.36)
-    assert d.flown.eps_m > 5e-3
+    # wide as it flew: the estimator's 10 cm floor on x, y), against the log's. The model sees the
+    # published position's white part but not the estimate's slow motion, which the innovations
+    # do not show, so it is held to 40 % of the log's figure
+    assert d.flown.eps_m == pytest.approx(0.1)  # the estimator's floor, as it flew
     assert abs(d.flown_prediction.u_std_mps2 - d.measured_band_mps2) < 0.4 * d.measured_band_mps2
     assert d.design.feasible and 0.1 < d.design.sta_rate_bound_mps3 < 2.0
     # the sih airframe's drag, SIH_KDV / SIH_MASS = 1 /s (the observer modelled it in this dry run;
