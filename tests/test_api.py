@@ -212,6 +212,41 @@ def test_the_api_sitl_flies_a_clovers_height_source(tmp_path):
     assert lo < 0.2
 
 
+def test_telemetry_and_navigate_wait_report_px4s_own_position(tmp_path):
+    """On the dirty estimate (px4-sih: EKF2's position and a velocity off its derivative), what a
+    script reads is PX4's own LOCAL_POSITION_NED: get_telemetry(frame_id='ned') against the last
+    message PX4 sent, sampled through a flight, and navigate_wait returns within its tolerance of the
+    target on PX4's position, not on a filtered one."""
+    c = Clover(sitl=True, speed=float(SPEED), log_path=tmp_path / "api.csv", sitl_estimator="px4-sih")
+    gaps, arrivals = [], []
+    try:
+        c.navigate_wait(z=1.0, frame_id="body", auto_arm=True)
+        start = c.get_telemetry(frame_id="ned")
+        for dx, dy in ((1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)):
+            target = np.array([start.x + dx, start.y + dy, start.z])
+            c.navigate(x=target[0], y=target[1], z=target[2], speed=0.5, frame_id="ned")
+            t_end = time.monotonic() + 60.0
+            while time.monotonic() < t_end:
+                t = c.get_telemetry(frame_id="ned")
+                gaps.append(math.dist((t.x, t.y, t.z), c.link.tel.local_pos_ned_m))
+                if math.dist((t.x, t.y, t.z), target) < 0.2:
+                    break
+                time.sleep(0.05)
+            c.navigate_wait(x=target[0], y=target[1], z=target[2], speed=0.5, frame_id="ned", tolerance=0.1)
+            arrivals.append(math.dist(c.link.tel.local_pos_ned_m, target))
+        c.land()
+    finally:
+        c.close()
+    gaps = np.array(gaps)
+    print(f"reported - PX4 median {100 * np.median(gaps):.2f} cm, p95 {100 * np.percentile(gaps, 95):.2f} cm, "
+          f"max {100 * gaps.max():.2f} cm over {gaps.size} samples; navigate_wait returned "
+          f"{', '.join(f'{100 * a:.1f}' for a in arrivals)} cm from the targets on PX4's position")
+    assert gaps.size > 50
+    # a message PX4 sent after the node's last tick is the only gap: 10 ms at 0.5 m/s
+    assert np.median(gaps) < 0.005 and np.percentile(gaps, 95) < 0.01
+    assert max(arrivals) < 0.1 + 0.02
+
+
 # ---------------------------------------------------------------- before take-off, on a given PX4
 @contextlib.contextmanager
 def _px4(system_id: int = 1):
