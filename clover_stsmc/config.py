@@ -94,11 +94,11 @@ class ControlConfig:
     # error is slow, not white, and its white part (1 mm on a real PX4 SIH, 2 mm simulated) sizes no
     # layer: on it the observer's disturbance channel is a linear one of gain lambda3 / eps, slow
     # enough not to hand the estimate's 0.3-3 Hz wander to the tilt. 10 cm on x, y: tilt p95 7.2 ->
-    # 5.5 deg (px4-sih), 10.6 -> 6.7 (vision); 10 cm on z too: the vertical estimate's 0.5-3 Hz
-    # wander stays out of the thrust (fitted helix RMS 5.2 -> 5.1 cm on px4-sih, 6.1 -> 5.8 on
-    # vision, seeds 0-5; docs/notes/law-on-px4-estimate.md). A clean pose (motion capture to the
-    # node, a simulator's truth) keeps smoothing_min_m.
-    estimate_eps_min_m: tuple = (0.1, 0.1, 0.1)
+    # 5.5 deg (px4-sih), 10.6 -> 6.7 (vision); 5 cm on z: the vertical 0.5-3 Hz motion 4 -> 2.5 cm,
+    # where 10 cm buys 0.1-0.3 cm of helix RMS but takes a payload in 1 s slower
+    # (docs/notes/law-on-px4-estimate.md). A clean pose (motion capture to the node, a simulator's
+    # truth) keeps smoothing_min_m.
+    estimate_eps_min_m: tuple = (0.1, 0.1, 0.05)
     gains: dict = field(default_factory=dict)  # explicit overrides, each (x, y, z)
     limits: LimitsConfig = LimitsConfig()
     pid: PidGains = PidGains()

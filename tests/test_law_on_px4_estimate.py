@@ -24,7 +24,7 @@ def _run(f, t, pos, vel):
 
 def test_defaults_fly_the_position_as_published_with_a_layer_for_the_estimate():
     assert NodeConfig().pose_velocity_blend_rad_s == 0.0
-    assert ControlConfig().estimate_eps_min_m == (0.1, 0.1, 0.1)
+    assert ControlConfig().estimate_eps_min_m == (0.1, 0.1, 0.05)
 
 
 def test_a_velocity_bias_offsets_the_blend_not_the_bias_filter():

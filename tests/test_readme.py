@@ -16,10 +16,6 @@ README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 NOTES = DOCS / "notes"
 
-# Pages other engineers are writing: linked already, checked like every page once they exist.
-BEING_WRITTEN = {DOCS / "howto" / "ceiling-map.md", DOCS / "howto" / "marker-frames.md",
-                 DOCS / "notes" / "law-on-px4-estimate.md"}
-
 # A markdown link or image: [text](target) / ![alt](target); the target up to a space or ')'.
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 
@@ -143,8 +139,7 @@ def test_every_relative_link_resolves():
             file_part, _, anchor = target.partition("#")
             dest = _resolve(src, target)
             if not dest.exists():
-                if dest not in {p.resolve() for p in BEING_WRITTEN}:
-                    broken.append(f"{src.relative_to(ROOT)}: {target} (no such file)")
+                broken.append(f"{src.relative_to(ROOT)}: {target} (no such file)")
             elif anchor and dest.suffix == ".md" and anchor not in _anchors(dest):
                 broken.append(f"{src.relative_to(ROOT)}: {target} (no such heading)")
     assert not broken, "\n".join(broken)

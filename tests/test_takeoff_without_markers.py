@@ -177,6 +177,8 @@ def test_take_off_on_px4s_flow_then_the_camera_takes_over_in_the_air(tmp_path):
     tk = t[k]
     jump = np.linalg.norm(np.polyval(fit_a, tk) - np.polyval(fit_b, tk)) if fit_a.ndim == 1 else \
         np.linalg.norm([np.polyval(fit_a[:, j], tk) - np.polyval(fit_b[:, j], tk) for j in range(3)])
+    print(f"switch at {sw['height_m']:.2f} m, map offset {math.hypot(*sw['offset_ned_m'][:2]):.3f} m, "
+          f"jump {jump * 100:.2f} cm; true RMS {res.truth_rms_error_m * 100:.2f} cm")
     assert jump < 0.05, f"the node's position jumped {jump * 100:.1f} cm at the switch"
     assert res.truth_rms_error_m < 0.15
 
@@ -204,6 +206,7 @@ def test_px4_refusing_to_land_gets_a_blind_descent_that_lands_and_disarms(tmp_pa
     assert len(down), "never touched the ground"
     touchdown_s = down[0, 0] - t0
     rate = -start[1] / touchdown_s
+    print(f"blind descent from {-start[1]:.2f} m: touchdown after {touchdown_s:.2f} s, {rate:.2f} m/s on average")
     assert start[1] < -1.0  # it started from the hover height
     assert 0.2 < rate < 2.0 and touchdown_s < 15.0, (rate, touchdown_s)
     # level all the way down
