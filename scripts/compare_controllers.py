@@ -18,6 +18,10 @@ is printed at the end). Cases:
 * wind:   --estimator truth --airframe sih, wind (2, 1, 0) m/s, gusts std (1, 1, 0.5) m/s;
 * clean:  plain `fly --sitl` (truth, clover4: the default dry run).
 
+`--controllers px4` adds PX4's own position controller on the dirty and paper cases
+(scripts/fly_px4_own.py: SET_POSITION_TARGET_LOCAL_NED with the helix's feed-forward, the simulated
+PX4 damping on its EKF2's velocity as mc_pos_control does), and the STSMC's ratios to it.
+
 Per flight (FLY rows after 3 s of climb-in, as tests/test_limit_cycle.py): RMS on the position the
 node was given and on the truth; the 3-D RMS of PX4's published position (the log's meas_*) against
 the reference with the helix's centre and time origin fitted per flight (as the shared real PX4 SIH
@@ -281,6 +285,24 @@ def fly_one(case: str, controller: str, gains: str | None, seed: int, out: Path,
     return row
 
 
+def fly_px4(case: str, seed: int, estimator: str = "px4-sih") -> dict:
+    """PX4's own position controller on the same case (scripts/fly_px4_own.py): the shared real
+    flights' `px4-*` rows, its tilt PX4's attitude (it sends no attitude setpoint to take it from)."""
+    import fly_px4_own
+
+    sc, _, flags = case_spec(case, estimator)
+    t0 = time.perf_counter()
+    r = fly_px4_own.fly(sc, Mission(), seed)
+    wall = time.perf_counter() - t0
+    nan = math.nan
+    return {"case": case_name(case, estimator), "controller": "px4", "seed": seed, "exit": 0, "state": "DONE",
+            "rms_given_m": r["rms_given_m"], "rms_fitted_m": r["rms_fitted_m"], "rms_truth_m": r["rms_truth_m"],
+            "tilt_sp_p95_deg": r["tilt_p95_deg"], "u_tv_per_s": nan, "peak_hz": nan, "peak_ratio": nan,
+            "line_hz": nan, "line_ratio": nan, "est_px4_median_m": nan, "est_px4_p95_m": nan, "backoffs": 0,
+            "overruns": 0, "ticks": 0, "wall_s": wall, "sim_s": nan, "speed_x": nan,
+            "cli": f"python scripts/fly_px4_own.py --estimator {estimator} --seeds {seed}"}
+
+
 def cm(x):
     return "-" if x is None or not math.isfinite(x) else f"{100 * x:.1f}"
 
@@ -315,6 +337,7 @@ def check(rows, sets):
             tp, tq = mean(rows, dc, st, "tilt_sp_p95_deg"), mean(rows, dc, "pid", "tilt_sp_p95_deg")
             pk = max((r["line_ratio"] for r in rows if r["case"] == dc and r["controller"] == st), default=math.nan)
             rp, rq = mean(rows, dc, st, "rms_fitted_m"), mean(rows, dc, "pid", "rms_fitted_m")
+            rx = mean(rows, dc, "px4", "rms_fitted_m")
             ed = max((r["est_px4_median_m"] for r in rows if r["case"] == dc and r["controller"] == st),
                      default=math.nan)
             lines += [f"{dc} {g}: tilt p95 {tp:.1f} / PID {tq:.1f} = {tp / tq:.2f}x (<= 1.3x): {verdict(tp <= 1.3 * tq)}",
@@ -324,6 +347,12 @@ def check(rows, sets):
                       f"{verdict(rp <= 0.5 * rq)}",
                       f"{dc} {g}: the node's estimate from PX4's position, median {cm(ed)} cm, worst seed "
                       f"(reported position: see api.py)"]
+            if math.isfinite(rx):
+                tx = mean(rows, dc, "px4", "tilt_sp_p95_deg")
+                lines += [f"{dc} {g}: fitted RMS on the estimate {cm(rp)} / PX4's own {cm(rx)} cm = {rp / rx:.2f}x "
+                          f"(<= 0.5x): {verdict(rp <= 0.5 * rx)}",
+                          f"{dc} {g}: tilt p95 (the node's setpoint) {tp:.1f} / PX4's own (its attitude) {tx:.1f} "
+                          f"= {tp / tx:.2f}x"]
         if any(r["case"] == "paper" for r in rows):
             rp, rq = mean(rows, "paper", st, "rms_given_m"), mean(rows, "paper", "pid", "rms_given_m")
             lines.append(f"paper {g}: RMS given {cm(rp)} / PID {cm(rq)} cm = {rp / rq:.2f}x (<= 0.2x): "
@@ -349,7 +378,9 @@ def main(argv=None) -> int:
                          f"(keys: {', '.join([*CONTROL_KEYS, *NODE_KEYS])}, or control.gains' own); then --gains NAME")
     ap.add_argument("--estimator", default="px4-sih",
                     help=f"comma-separated: the simulated EKF2 the dirty and paper cases fly on ({', '.join(ESTIMATORS)})")
-    ap.add_argument("--controllers", default="stsmc,pid", help="comma-separated: stsmc (each --gains set), pid")
+    ap.add_argument("--controllers", default="stsmc,pid",
+                    help="comma-separated: stsmc (each --gains set), pid, px4 (PX4's own position controller on "
+                         "SET_POSITION_TARGET_LOCAL_NED, the dirty and paper cases: scripts/fly_px4_own.py)")
     ap.add_argument("--out", type=Path, default=None, help="logs and gain YAMLs (default: a temporary folder)")
     ap.add_argument("--json", type=Path, default=None, help="write every flight's row here")
     ap.add_argument("--no-failsafe", action="store_true",
@@ -365,7 +396,7 @@ def main(argv=None) -> int:
     ests = args.estimator.split(",")
     ctrls = args.controllers.split(",")
     bad = ([c for c in cases if c not in CASES] + [g for g in sets if g not in GAIN_SETS]
-           + [e for e in ests if e not in ESTIMATORS] + [c for c in ctrls if c not in ("stsmc", "pid")])
+           + [e for e in ests if e not in ESTIMATORS] + [c for c in ctrls if c not in ("stsmc", "pid", "px4")])
     if bad:
         print(f"compare_controllers: unknown case or gain set {bad[0]!r}; cases: {', '.join(CASES)}; "
               f"gain sets: {', '.join(GAIN_SETS)}", file=sys.stderr)
@@ -379,6 +410,10 @@ def main(argv=None) -> int:
             for ctrl, g in ([("stsmc", g) for g in sets] if "stsmc" in ctrls else []) + (
                     [("pid", None)] if "pid" in ctrls else []):
                 r = fly_one(case, ctrl, g, seed, out, failsafe=not args.no_failsafe, estimator=est)
+                rows.append(r)
+                print(f"# {r['cli']}   ({r['state']}, {r['wall_s']:.0f} s)", flush=True)
+            if "px4" in ctrls and case in ("dirty", "paper"):
+                r = fly_px4(case, seed, est)
                 rows.append(r)
                 print(f"# {r['cli']}   ({r['state']}, {r['wall_s']:.0f} s)", flush=True)
     if args.json is not None:

@@ -9,7 +9,7 @@ every physics step. What PX4 would say goes to `statustext` as
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pymavlink import mavutil
@@ -366,7 +366,11 @@ class Autopilot:
             self._ctrl_state = self._ctrl.init_state(self.pos[None], self.vel[None].copy())
         ref = Reference(pos[None], vel[None], acc[None])
         frozen = np.array([1.0 if self.landed() and pos[2] >= self.pos[2] - 0.05 else 0.0])
-        self._ctrl_state, out = self._ctrl.step(self._ctrl_state, self.pos[None].copy(), ref, np.array([yaw]),
+        # mc_pos_control damps on EKF2's velocity, not on its position's derivative: the velocity
+        # loop is handed the estimate's velocity (its own error included, sitl/estimator.py)
+        st = self._ctrl_state
+        st = replace(st, observer=replace(st.observer, vel_mps=self.vel[None].copy()))
+        self._ctrl_state, out = self._ctrl.step(st, self.pos[None].copy(), ref, np.array([yaw]),
                                                 self.v.dt_s, frozen)
         self.v.use_rates[0] = 0.0
         self.v.q_sp[0] = out.setpoint.q[0]
