@@ -157,8 +157,11 @@ def flown_eps_per_white(cfg) -> float:
 
 def flown_eps_floor(cfg) -> float:
     """x's `estimate_eps_min_m` when the node flew on PX4's published position (pose: mavlink) with
-    a sat() channel: the observer's layer never went below it there (control/adaptation.py)."""
-    on_estimate = cfg.node.pose == "mavlink" and cfg.control.smoothing == "sat"
+    a sat() channel and the layer adapting (control/adaptation.py): it never went below it there."""
+    from .config import adaptation_ceilings
+
+    adapting = adaptation_ceilings(cfg.control) is not None
+    on_estimate = cfg.node.pose == "mavlink" and cfg.control.smoothing == "sat" and adapting
     return float(cfg.control.estimate_eps_min_m[0]) if on_estimate else 0.0
 
 

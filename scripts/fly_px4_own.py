@@ -7,8 +7,8 @@ mc_pos_control does, so this is the dry run's stand-in for PX4's own controller 
     python scripts/fly_px4_own.py [--estimator px4-sih|vision] [--seeds 0 1 2] [--airframe sih]
 
 Prints, per seed, the helix RMS on PX4's estimate (raw and with the helix's centre and time origin
-fitted), on the truth, and the tilt's p95 (PX4's attitude, airborne, more than 1 m up), the figures
-the shared flights' README gives. compare_controllers.py --controllers px4 flies it beside the node.
+fitted), on the truth, and the tilt's p95 (PX4's attitude), over the helix after its first 3 s, as
+the node's figures are taken. compare_controllers.py --controllers px4 flies it beside the node.
 """
 
 from __future__ import annotations
@@ -100,17 +100,18 @@ def fly(scenario, mission: Mission = Mission(), seed: int = 0) -> dict:
             for _ in range(10):
                 send(home)
                 advance(SETPOINT_DT_S)
-        if not armed:
-            raise RuntimeError(f"PX4 did not arm in OFFBOARD (mode {mode})")
+        if not (armed and mode == "OFFBOARD"):
+            raise RuntimeError(f"PX4 did not arm in OFFBOARD (mode {mode}, armed {armed})")
         t0 = srv.t_s
         total = fp.takeoff_s + fp.fly_s
         while srv.t_s - t0 < total:
-            t = srv.t_s - t0
-            r = fp.sample(t)
+            r = fp.sample(srv.t_s - t0)
             send(r.pos_m.reshape(3), r.vel_mps.reshape(3), r.acc_mps2.reshape(3))
             advance(SETPOINT_DT_S)
-            rows.append((t, est.copy(), srv.v.pos_ned_m[0].copy(), r.pos_m.reshape(3).copy(), att,
-                         float(home[2] - est[2])))
+            if not (armed and mode == "OFFBOARD"):
+                raise RuntimeError(f"PX4 left OFFBOARD mid-flight (mode {mode}, armed {armed})")
+            t = srv.t_s - t0  # the estimate and the truth are now's: the reference is too
+            rows.append((t, est.copy(), srv.v.pos_ned_m[0].copy(), fp.sample(t).pos_m.reshape(3).copy(), att))
     finally:
         conn.close()
         srv.close()
@@ -125,8 +126,9 @@ def score(rows, fp, origin_ned_m) -> dict:
     truth = np.array([r[2] for r in rows]) - np.asarray(origin_ned_m, dtype=float)
     ref = np.array([r[3] for r in rows])
     fly = t >= fp.takeoff_s + SKIP_S
-    tilt = [math.degrees(math.acos(math.cos(a[0]) * math.cos(a[1]))) for (_, _, _, _, a, h) in rows
-            if a is not None and h > 1.0]
+    # the same rows as the node's figures: the helix after its first seconds
+    tilt = [math.degrees(math.acos(math.cos(a[0]) * math.cos(a[1]))) for (tk, *_, a) in rows
+            if a is not None and tk >= fp.takeoff_s + SKIP_S]
     return {"rms_given_m": float(np.sqrt(np.mean(np.sum((est[fly] - ref[fly]) ** 2, axis=1)))),
             "rms_fitted_m": fitted_helix_rms(t[fly], est[fly], t, ref),
             "rms_truth_m": float(np.sqrt(np.mean(np.sum((truth[fly] - ref[fly]) ** 2, axis=1)))),

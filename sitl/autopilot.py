@@ -331,7 +331,9 @@ class Autopilot:
                 return
             if self.pos_target is not None:
                 p = self.pos_target
-                pos = np.where(np.isnan(p.pos), self.pos, p.pos)
+                # the setpoint is in PX4's local frame, whose origin EKF2 put where it started
+                origin = self.ekf.origin_ned_m if self.ekf is not None else 0.0
+                pos = np.where(np.isnan(p.pos), self.pos, p.pos + origin)
                 vel = np.where(np.isnan(p.vel), 0.0, p.vel)
                 acc = np.where(np.isnan(p.acc), 0.0, p.acc)
                 self._fly_to(pos, vel, acc, p.yaw if _given(p.yaw) else self.yaw, t)

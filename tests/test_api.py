@@ -242,8 +242,9 @@ def test_telemetry_and_navigate_wait_report_px4s_own_position(tmp_path):
           f"max {100 * gaps.max():.2f} cm over {gaps.size} samples; navigate_wait returned "
           f"{', '.join(f'{100 * a:.1f}' for a in arrivals)} cm from the targets on PX4's position")
     assert gaps.size > 50
-    # a message PX4 sent after the node's last tick is the only gap: 10 ms at 0.5 m/s
-    assert np.median(gaps) < 0.005 and np.percentile(gaps, 95) < 0.01
+    # the only gap is a message PX4 sent after the node's last tick: one message's motion (0.5 m/s
+    # over PX4's 30 Hz: 1.7 cm); a filtered position would sit centimetres off on every sample
+    assert np.median(gaps) < 0.005 and np.percentile(gaps, 95) < 0.025
     assert max(arrivals) < 0.1 + 0.02
 
 

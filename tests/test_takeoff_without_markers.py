@@ -231,6 +231,36 @@ def test_a_diverged_estimate_stops_the_law_at_once(tmp_path):
     assert tilt and max(tilt) == 0.0  # level from the fault on: no command from the garbage
 
 
+def test_the_pose_speed_sees_a_run_not_a_step_or_a_gap():
+    from clover_stsmc.node.flight import DIVERGED_FOR_S, PoseSpeed
+
+    ps, dt = PoseSpeed(), 1.0 / 30.0
+    # a 3.5 m step (an EKF2 reset) in a steady stream: fast for less than the window, then still
+    t = [k * dt for k in range(30)]
+    fast = []
+    for k, tk in enumerate(t):
+        ps.update(tk, (3.5 if k >= 10 else 0.0, 0.0, -1.0), tk + 0.01)
+        fast.append(ps.speed_mps(tk + 0.01)[0] > 15.0)
+    assert sum(fast) * dt < DIVERGED_FOR_S and not fast[-1]
+    # the same step, then the poses stop: the last speed is not held through the gap
+    ps = PoseSpeed()
+    for k in range(12):
+        ps.update(k * dt, (3.5 if k >= 10 else 0.0, 0.0, -1.0), k * dt)
+    assert ps.speed_mps(11 * dt)[0] > 15.0
+    assert ps.speed_mps(11 * dt + 0.25) == (0.0, 0.0)
+    # a pose that runs at 30 m/s reads 30 m/s, for as long as it runs
+    ps = PoseSpeed()
+    for k in range(20):
+        ps.update(k * dt, (30.0 * k * dt, 0.0, -1.0), k * dt)
+    assert abs(ps.speed_mps(19 * dt)[0] - 30.0) < 0.5
+    # bursts with one stamp, and NaN, never raise nor read as speed
+    ps = PoseSpeed()
+    for _ in range(5):
+        ps.update(1.0, (0.0, 0.0, -1.0), 1.0)
+    ps.update(1.2, (float("nan"), 0.0, -1.0), 1.2)
+    assert ps.speed_mps(1.2) == (0.0, 0.0)
+
+
 def test_a_map_that_never_comes_into_view_waits_at_the_take_off_height_then_lands(tmp_path):
     sc = Scenario(airframe="sih", estimator=MODELS["optical-flow"], camera=CameraConfig(),
                   faults=(Fault("camera_blackout", 0.0),))

@@ -82,8 +82,40 @@ DIVERGED_SPEED_XY_MPS, DIVERGED_SPEED_Z_MPS = 15.0, 8.0
 DIVERGED_FOR_S = 0.3
 # The published pose's own speed is measured over this window (at least half of it spanned): a pose
 # that moves faster than any vehicle can is a diverged estimator even while the law, chasing it,
-# keeps the observer's velocity low by flying the vehicle the other way.
+# keeps the observer's velocity low by flying the vehicle the other way. Shorter than
+# DIVERGED_FOR_S, so a single step in the pose (an EKF2 reset, a resync) is never one.
 POSE_SPEED_WINDOW_S = 0.2
+assert POSE_SPEED_WINDOW_S < DIVERGED_FOR_S
+
+
+class PoseSpeed:
+    """The speed of the published pose over the last POSE_SPEED_WINDOW_S of its own stamps; zero
+    until the window is half spanned, after a gap, and once the newest pose arrived more than a
+    window ago (a step before a blackout must not read as a speed through it)."""
+
+    def __init__(self):
+        self._recent = deque()  # (stamp s, position as published)
+        self._speed = (0.0, 0.0)
+        self._arrived_s = -math.inf
+
+    def update(self, t_s: float, pos, now_s: float):
+        recent = self._recent
+        if recent and not 0.0 <= t_s - recent[-1][0] <= POSE_SPEED_WINDOW_S:
+            recent.clear()  # a gap, or a stamp going back: the speed starts again
+        recent.append((t_s, tuple(pos)))
+        while t_s - recent[0][0] > POSE_SPEED_WINDOW_S:
+            recent.popleft()
+        self._arrived_s = now_s
+        t0, p0 = recent[0]
+        span = t_s - t0
+        if span >= 0.5 * POSE_SPEED_WINDOW_S and all(math.isfinite(v) for v in (*pos, *p0)):
+            self._speed = (math.hypot(pos[0] - p0[0], pos[1] - p0[1]) / span, abs(pos[2] - p0[2]) / span)
+        else:
+            self._speed = (0.0, 0.0)
+
+    def speed_mps(self, now_s: float) -> tuple:
+        """(horizontal, vertical) m/s, now."""
+        return self._speed if now_s - self._arrived_s <= POSE_SPEED_WINDOW_S else (0.0, 0.0)
 SIGNAL_REPEAT_S = 0.5  # a second Ctrl-C within this is the first one again
 # How long the pre-flight waits for EKF2 to have a position before it refuses; and how long an
 # OFFBOARD left over from the last flight is watched for another writer's setpoints.
@@ -202,8 +234,7 @@ class Node:
         self.ground_range_m = math.nan  # the rangefinder on the ground at arming: touchdown's reading
         self._signal_t = -math.inf
         self._fast_since = None  # when the observer's speed went beyond the limits (_check_estimate)
-        self._recent_poses = deque()  # (t_s, position as published) over POSE_SPEED_WINDOW_S
-        self.pose_speed_mps = (0.0, 0.0)  # the published pose's own speed, horizontal and vertical
+        self.pose_speed = PoseSpeed()  # the published pose's own speed (_check_estimate)
         self._held_thrust = math.nan  # the law's thrust setpoints' vertical part, averaged (_descent_hover)
 
     # ------------------------------------------------------------------ bookkeeping
@@ -344,7 +375,7 @@ class Node:
             if m.raw_ned_m is not None and self.core.last_meas_t_s[0] == m.t_s:  # committed
                 # the tracking score on the position as published, not on the node's filtering of it
                 self.published_offset_m = np.subtract(m.raw_ned_m, m.pos_ned_m)
-            self._pose_speed(m.t_s, m.published_ned_m)
+            self.pose_speed.update(m.t_s, m.published_ned_m, now)
             self.row.update({f"meas_{a}_m": v for a, v in zip("xyz", m.published_ned_m)})  # as published
         if self.resyncs:
             self.row["resyncs"] = self.resyncs
@@ -908,20 +939,6 @@ class Node:
             self.errors_m.append(math.dist(given, ref_pos))
         self._log_control(ref_pos, ref_s, out, thrust)
 
-    def _pose_speed(self, t_s: float, pos):
-        recent = self._recent_poses
-        if recent and t_s - recent[-1][0] > POSE_SPEED_WINDOW_S:  # a gap: the speed starts again
-            recent.clear()
-        recent.append((t_s, tuple(pos)))
-        while t_s - recent[0][0] > POSE_SPEED_WINDOW_S:
-            recent.popleft()
-        t0, p0 = recent[0]
-        if t_s - t0 >= 0.5 * POSE_SPEED_WINDOW_S:
-            d = [a - b for a, b in zip(pos, p0)]
-            self.pose_speed_mps = (math.hypot(d[0], d[1]) / (t_s - t0), abs(d[2]) / (t_s - t0))
-        else:
-            self.pose_speed_mps = (0.0, 0.0)
-
     def _check_estimate(self, est, now: float):
         """An observer state no vehicle can be in is a fault: raised before its setpoint goes out.
         A speed beyond the limits must last DIVERGED_FOR_S: the observer's velocity spikes for a
@@ -930,7 +947,7 @@ class Node:
         home = self.plan.home_ned_m
         far = math.dist(p.tolist(), home.tolist())
         vxy, vz = math.hypot(v[0], v[1]), abs(float(v[2]))
-        pxy, pz = self.pose_speed_mps
+        pxy, pz = self.pose_speed.speed_mps(now)
         if pxy > vxy or pz > vz:  # the pose itself runs, faster than the observer that flies on it
             vxy, vz = max(vxy, pxy), max(vz, pz)
         fast = vxy > DIVERGED_SPEED_XY_MPS or vz > DIVERGED_SPEED_Z_MPS
