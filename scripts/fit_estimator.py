@@ -58,18 +58,19 @@ class Flight:
     air: np.ndarray    # (k,) bool
 
 
-def load_flight(path: Path) -> Flight:
+def load_flight(path: Path, time_column: str = "t") -> Flight:
+    """A shared flight's CSV, rows with a truth; `time_column` t (the recorder's) or t_boot (PX4's)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
 
     def col(k):
         return np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
-    t = col("t")
+    t = col(time_column)
     pos = np.stack([col("x"), col("y"), col("z")], 1)
     vel = np.stack([col("vx"), col("vy"), col("vz")], 1)
     truth = np.stack([col("tx"), col("ty"), col("tz")], 1)
     armed = col("armed") > 0
-    ok = ~np.isnan(truth).any(1) & ~np.isnan(pos).any(1)
+    ok = ~np.isnan(truth).any(1) & ~np.isnan(pos).any(1) & np.isfinite(t)
     t, pos, vel, truth, armed = t[ok], pos[ok], vel[ok], truth[ok], armed[ok]
     z_takeoff = pos[np.flatnonzero(armed)[0], 2]
     air = armed & (z_takeoff - pos[:, 2] > 1.0)

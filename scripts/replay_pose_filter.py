@@ -26,8 +26,6 @@ than 1 m above its first sample).
 from __future__ import annotations
 
 import argparse
-import csv
-import math
 import sys
 from pathlib import Path
 
@@ -35,25 +33,17 @@ import numpy as np
 
 from clover_stsmc.node.pose import VelocityBiasBlend, VelocityBlend
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fit_estimator import load_flight  # noqa: E402
+
 FLIGHTS = ("px4-gps", "node-gps", "px4-ev", "node-ev")
 BANDS_HZ = ((0.5, 3.0), (3.0, 25.0))
 
 
 def load(path: Path) -> dict:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-
-    def col(k):
-        return np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
-    t = col("t_boot")
-    pos = np.stack([col("x"), col("y"), col("z")], 1)
-    vel = np.stack([col("vx"), col("vy"), col("vz")], 1)
-    truth = np.stack([col("tx"), col("ty"), col("tz")], 1)
-    armed = col("armed") > 0
-    ok = ~np.isnan(truth).any(1) & ~np.isnan(pos).any(1) & np.isfinite(t)
-    t, pos, vel, truth, armed = t[ok], pos[ok], vel[ok], truth[ok], armed[ok]
-    z0 = pos[np.flatnonzero(armed)[0], 2]
-    return {"t": t, "pos": pos, "vel": vel, "truth": truth, "air": armed & (z0 - pos[:, 2] > 1.0)}
+    """A shared flight's CSV on PX4's own stamps (t_boot), as MavlinkPose steps its filters."""
+    fl = load_flight(path, "t_boot")
+    return {"t": fl.t, "pos": fl.pos, "vel": fl.vel, "truth": fl.truth, "air": fl.air}
 
 
 def load_ulog(path: Path) -> dict:

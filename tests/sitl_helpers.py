@@ -46,6 +46,32 @@ def running_sitl(remote_port: int | None = None, speed: float = 1.0, preflight_f
             conn.close()
 
 
+@contextlib.contextmanager
+def px4_for_the_node(system_id: int = 1, camera: bool = False):
+    """The simulated PX4 in a thread over real UDP, sending to a free port the node listens on, as
+    MAVLink system `system_id`; `camera`: over the cmit map's middle with its synthetic camera.
+    Yields (server, the node's port)."""
+    port = free_udp_port()
+    vb = VehicleBatch(load_airframe("clover4"), 1)
+    if camera:
+        from clover_stsmc.node.run import map_centre_ned
+
+        vb.state[:, 0:2] = map_centre_ned("cmit")
+    srv = SitlServer(Autopilot(vb), Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", port), system_id=system_id)
+    if camera:
+        from sitl.camera import CameraConfig, make_camera_server
+
+        srv.camera = make_camera_server("cmit", None, CameraConfig(), 0, 0)
+    th = threading.Thread(target=srv.run, daemon=True)
+    th.start()
+    try:
+        yield srv, port
+    finally:
+        srv.running = False
+        th.join(timeout=5)
+        srv.close()
+
+
 def command(conn, cmd, *params, timeout=3.0, retry_s=0.5):
     """COMMAND_LONG until acknowledged, resent every retry_s with the confirmation counted up, as
     the MAVLink command protocol and MAVSDK do. A client that has not read for a while has a full

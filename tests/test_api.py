@@ -1,14 +1,11 @@
 """The scripting API (clover_stsmc/api.py): scripts fly the simulated PX4 as its own process over
 real UDP on free loopback ports, on the simulator's clock (twice real time)."""
 
-import contextlib
 import math
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
@@ -20,6 +17,7 @@ from clover_stsmc.api_trajectory import LiveReference, Quintic
 from clover_stsmc.errors import UserError
 from clover_stsmc.node.log import read_log
 from clover_stsmc.node.mission import ned_to_map
+from sitl_helpers import px4_for_the_node
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEED = "2"
@@ -249,29 +247,6 @@ def test_telemetry_and_navigate_wait_report_px4s_own_position(tmp_path):
 
 
 # ---------------------------------------------------------------- before take-off, on a given PX4
-@contextlib.contextmanager
-def _px4(system_id: int = 1):
-    """The simulated PX4 in a thread over real UDP, as MAVLink system `system_id`; yields (server,
-    the port the node listens on)."""
-    from sitl.autopilot import Autopilot
-    from sitl.mavlink_server import Endpoint, SitlServer
-    from sitl.physics import VehicleBatch
-    from sitl.vehicle import load_airframe
-    from clover_stsmc.node.run import free_udp_port
-
-    port = free_udp_port()
-    srv = SitlServer(Autopilot(VehicleBatch(load_airframe("clover4"), 1)), Endpoint("127.0.0.1", 0),
-                     Endpoint("127.0.0.1", port), system_id=system_id)
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    try:
-        yield srv, port
-    finally:
-        srv.running = False
-        th.join(timeout=5)
-        srv.close()
-
-
 def _heartbeat_every(srv, seconds: float):
     """PX4 beats that slowly from now on, beating once at once (what SET_MESSAGE_INTERVAL does; the
     simulator refuses it for HEARTBEAT, message id 0, so its rate is set on the server)."""
@@ -282,7 +257,7 @@ def _heartbeat_every(srv, seconds: float):
 def test_telemetry_before_take_off_reports_the_mode_px4_beats():
     """The pose (PX4's LOCAL_POSITION_NED, 30 a second) comes before the first HEARTBEAT (here one
     in 3 s, PX4's is 1 a second): the telemetry waits for it, and says PX4's mode and armed state."""
-    with _px4() as (srv, port):
+    with px4_for_the_node() as (srv, port):
         _heartbeat_every(srv, 3.0)
         time.sleep(0.1)  # the beat SET_MESSAGE_INTERVAL gives at once went to nobody
         c = Clover(connection=f"udpin:127.0.0.1:{port}", target_system=1)
@@ -295,7 +270,7 @@ def test_telemetry_before_take_off_reports_the_mode_px4_beats():
 
 
 def test_target_system_picks_the_px4_to_fly():
-    with _px4(system_id=7) as (srv, port):
+    with px4_for_the_node(system_id=7) as (srv, port):
         c = Clover(connection=f"udpin:127.0.0.1:{port}", target_system=7)
         try:
             assert c.cfg.node.target_system == 7 and c.link.target_system == 7  # before any message

@@ -1,14 +1,12 @@
 """`clover-stsmc selfcheck`: the pure rules on hand-made snapshots, then the whole command against
 the simulated PX4 over real UDP, well set and with one parameter set wrong at a time."""
 
-import contextlib
 import math
 import os
 import re
 import socket
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -18,26 +16,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from clover_stsmc import selfcheck as sc
 from clover_stsmc.config import Config
-from clover_stsmc.node.mission import map_to_ned
-from clover_stsmc.vision.maps import load_map
 from clover_stsmc.selfcheck import FAIL, OK, WARN, CameraSample, Check, Snapshot
-from sitl.autopilot import Autopilot
-from sitl.mavlink_server import Endpoint, SitlServer
 from sitl.params import INT32, encode_value
-from sitl.physics import VehicleBatch
-from sitl.vehicle import load_airframe
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def map_centre_ned(name: str) -> tuple:
-    lo, hi = load_map(name).bounds_m()
-    c = map_to_ned([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0])
-    return float(c[0]), float(c[1])
-
+from sitl_helpers import free_udp_port, px4_for_the_node
 
 GOOD_PARAMS = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 0, "COM_RC_IN_MODE": 0, "EKF2_EV_CTRL": 11,
                "EKF2_HGT_REF": 3, "EKF2_EV_DELAY": 0.0, "EKF2_GPS_CTRL": 0, "EKF2_BARO_CTRL": 0,
@@ -278,25 +259,9 @@ def test_int_parameters_are_read_bytewise_as_px4_sends_them():
 
 
 # ------------------------------------------------------------------------ against the sitl
-@contextlib.contextmanager
 def sitl(camera: bool = False):
     """The simulated PX4 in a thread over real UDP; yields (server, node port)."""
-    port = free_udp_port()
-    vb = VehicleBatch(load_airframe("clover4"), 1)
-    if camera:
-        vb.state[:, 0:2] = map_centre_ned("cmit")
-    srv = SitlServer(Autopilot(vb), Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", port))
-    if camera:
-        from sitl.camera import CameraConfig, make_camera_server
-        srv.camera = make_camera_server("cmit", None, CameraConfig(), 0, 0)
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    try:
-        yield srv, port
-    finally:
-        srv.running = False
-        th.join(timeout=5)
-        srv.close()
+    return px4_for_the_node(camera=camera)
 
 
 def config(port: int, **vision) -> Config:

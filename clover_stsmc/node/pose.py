@@ -16,7 +16,6 @@ import json
 import math
 import socket
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
@@ -69,18 +68,24 @@ class VelocityBlend:
         if self._state is not None and t_s == self._state[0]:
             return self._state[1]  # the same estimate again
         if self._state is None or not 0.0 < t_s - self._state[0] <= self.max_gap_s:
-            self._state = (t_s, pos, vel)
+            self._state = self._start(t_s, pos, vel)
             return pos
+        self._state = self._advance(t_s, pos, vel)
+        return self._state[1]
+
+    def _start(self, t_s, pos, vel) -> tuple:
+        return (t_s, pos, vel)
+
+    def _advance(self, t_s, pos, vel) -> tuple:
         t0, q, v0 = self._state
         dt = t_s - t0
         k = 1.0 - math.exp(-self.crossover_rad_s * dt)
         q = tuple(qi + 0.5 * dt * (a + b) for qi, a, b in zip(q, v0, vel))  # the velocity integrated
         q = tuple(qi + k * (pi - qi) for qi, pi in zip(q, pos))  # pulled towards the position
-        self._state = (t_s, q, vel)
-        return q
+        return (t_s, q, vel)
 
 
-class VelocityBiasBlend:
+class VelocityBiasBlend(VelocityBlend):
     """VelocityBlend with the velocity's bias estimated and taken out: per axis
 
         q' = (v - b) + k1 (p - q),     b' = -k2 (p - q),     k1 = 2 w, k2 = w^2
@@ -94,30 +99,17 @@ class VelocityBiasBlend:
     last or a non-finite velocity restarts it at the position with b = 0."""
 
     def __init__(self, crossover_rad_s: float, max_gap_s: float = 0.5, bias_max_mps: float = 2.0):
-        if not crossover_rad_s > 0.0:
-            raise ValueError("the crossover must be > 0 rad/s")
-        self.crossover_rad_s, self.max_gap_s = float(crossover_rad_s), float(max_gap_s)
-        self.bias_max_mps = float(bias_max_mps)
-        self._state = None  # (t, filtered position (3,), last velocity (3,), bias (3,))
-
-    def reset(self):
-        self._state = None
+        super().__init__(crossover_rad_s, max_gap_s)
+        self.bias_max_mps = float(bias_max_mps)  # the state carries the bias (3,) last
 
     @property
     def bias_mps(self) -> tuple:
         return (0.0, 0.0, 0.0) if self._state is None else self._state[3]
 
-    def __call__(self, t_s: float, pos, vel) -> tuple:
-        pos = tuple(float(x) for x in pos)
-        if not all(math.isfinite(x) and abs(x) < 1e3 for x in vel):
-            self._state = None
-            return pos
-        vel = tuple(float(x) for x in vel)
-        if self._state is not None and t_s == self._state[0]:
-            return self._state[1]
-        if self._state is None or not 0.0 < t_s - self._state[0] <= self.max_gap_s:
-            self._state = (t_s, pos, vel, (0.0, 0.0, 0.0))
-            return pos
+    def _start(self, t_s, pos, vel) -> tuple:
+        return (t_s, pos, vel, (0.0, 0.0, 0.0))
+
+    def _advance(self, t_s, pos, vel) -> tuple:
         t0, q, v0, b = self._state
         dt = t_s - t0
         w = self.crossover_rad_s
@@ -128,8 +120,7 @@ class VelocityBiasBlend:
         q = tuple(qi + g * ei for qi, ei in zip(q, e))
         bm = self.bias_max_mps
         b = tuple(min(bm, max(-bm, bi - k2 * dt * ei)) for bi, ei in zip(b, e))
-        self._state = (t_s, q, vel, b)
-        return q
+        return (t_s, q, vel, b)
 
 
 class PoseSource(Protocol):
@@ -467,25 +458,13 @@ def build_aruco_pose(vision_cfg, link, clock, camera_spec: str | None = None, th
     """From the configuration: map, calibration, extrinsics, detector, capture backend;
     `threaded` for real-time flights (see ArucoPose)."""
     from ..errors import UserError
-    from ..vision.capture import open_capture
+    from ..vision.build import open_camera
 
     vc = vision_cfg
     if vc.map is None:
         raise UserError("--pose aruco needs a marker map: --map aruco.yaml (or a Clover map.txt, or 'cmit')")
-    spec = camera_spec or vc.camera
-    if spec is None:
+    if (camera_spec or vc.camera) is None:  # said before the map is read
         raise UserError("--pose aruco needs a camera: --camera /dev/video0 (or gst:..., a folder, a video file)")
     est = build_estimator(vc)
-    cam = est.cam
-    capture = open_capture(spec, clock, vc.fps, cam.width, cam.height)
-    size = getattr(capture, "frame_size", None)  # known before the first frame (an image folder)
-    if size is not None and size != (cam.width, cam.height):
-        # Refused here, in one line, rather than in the control loop at the first frame.
-        try:
-            if not vc.rescale_camera_info:
-                cam.check_size(*size)
-            est.set_camera(cam.rescaled(*size))
-        except UserError:
-            capture.close()
-            raise
+    capture = open_camera(vc, clock, est, camera_spec)
     return ArucoPose(capture, est, link, vc.forward_to_px4, vc.rescale_camera_info, threaded, clock)
