@@ -61,8 +61,25 @@ def test_a_view_taken_twice_is_named_even_when_the_files_differ(tmp_path, capfd)
     names, images = load_folder(d)
     res = calibrate(images, names=names)
     assert res.same_views == (("img_02.jpg", "img_02_again.jpg"),)
-    # a copy drags the fit: fx 336 +- 56 here, 457 +- 16 from the four distinct photos
-    assert res.camera.K[0, 0] < 350 and res.std_px[0] > 0.1 * res.camera.K[0, 0]
+    # three views fitted, the copy once: loose (fx 367 +- 51 here, 457 +- 16 from the four photos)
+    assert res.images_used == 3 and [n for n, _ in res.per_image_rms_px] == ["img_00.jpg", "img_01.jpg", "img_02.jpg"]
+    assert res.std_px[0] > 0.1 * res.camera.K[0, 0]
+
+
+def test_a_copy_is_fitted_once_and_leaves_the_intrinsics_as_the_distinct_views_give_them(tmp_path, capfd):
+    # fitted twice, the copy pulled the intrinsics toward its view: fx 444.4, cy 289.6 against the
+    # four photos' 457.3, 275.6, and a smaller 1-sigma than the views earn
+    d = folder(tmp_path, {**{name: name for name in NAMES}, "img_01_copy.jpg": "img_01.jpg"})
+    code, out, err, yaml = run(capfd, d, tmp_path)
+    assert code == 0 and yaml.exists()
+    assert "over 4 of 5 images" in out and "img_01_copy.jpg" not in out, out
+    assert "fitted once (img_01.jpg)" in err, err
+    names, images = load_folder(d)
+    twice = calibrate(images, names=names)
+    names, images = load_folder(PHOTOS)
+    once = calibrate(images, names=names)
+    np.testing.assert_allclose(twice.camera.K, once.camera.K, rtol=1e-9)
+    np.testing.assert_allclose(twice.std_px, once.std_px, rtol=1e-9)
 
 
 def test_the_sigmas_of_the_intrinsics_are_reported():

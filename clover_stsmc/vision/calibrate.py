@@ -128,6 +128,12 @@ def calibrate(images: list, spec: BoardSpec = BoardSpec(), model: str = "plumb_b
     distinct = len(used) - sum(len(g) - 1 for g in same)
     if len(obj_all) < MIN_IMAGES or distinct < MIN_DISTINCT_VIEWS:
         raise UserError(_too_few(len(obj_all), len(images), distinct, same, skipped))
+    # A copy of a view is fitted once: the solver would weigh that view twice, pulling the
+    # intrinsics toward it (OpenCV's four photos with one of them twice: cy 14 px, fx 13 px off)
+    # while the smaller residual makes the fit look tighter.
+    copies = {n for g in same for n in g[1:]}
+    keep = [k for k, n in enumerate(used) if n not in copies]
+    obj_all, img_all, used = [obj_all[k] for k in keep], [img_all[k] for k in keep], [used[k] for k in keep]
     if model == "equidistant":
         K, D = np.eye(3), np.zeros((4, 1))
         flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
@@ -149,7 +155,7 @@ def calibrate(images: list, spec: BoardSpec = BoardSpec(), model: str = "plumb_b
     cam = CameraInfo(size[0], size[1], np.asarray(K, float), np.asarray(D, float).reshape(-1), model, "camera")
     warnings = [f"{n}: left out, {why}" for n, why in skipped]
     warnings += [f"{' and '.join(g)} show the same view (their ChArUco corners lie within {SAME_VIEW_PX:g} px): "
-                 f"a copy adds nothing the fit can use and makes the error look smaller; keep one, take other views"
+                 f"fitted once ({g[0]}), the copies add nothing; take other views instead"
                  for g in same]
     warnings += std_warnings(cam, std)
     warnings += fit_warnings(cam, per, used)
