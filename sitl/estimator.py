@@ -10,7 +10,8 @@ error hands a controller a velocity EKF2 never gives it. Per axis i (x, y, z):
 
   e_i   = s_i + w                                 (position error, published)
   e'_i  = alpha_i ds_i/dt + g_i + v               (velocity error, published)
-  s_i   = b_i through a first-order low-pass of time constant smoothing_s, b_i first-order
+  s_i   = b_i through a first-order low-pass of time constant smoothing_s (vertical_smoothing_s
+          on z where it is set), b_i first-order
           Gauss-Markov (Ornstein-Uhlenbeck) with correlation time tau (horizontal or vertical) and
           its std raised by sqrt((tau + smoothing) / tau) so that s_i has std_i = horizontal or
           vertical std times axis_std_scale_i (SIH's accelerometer noise differs by axis: y worst)
@@ -27,7 +28,8 @@ Models (`estimator:` in a scenario), fitted to real PX4 v1.15.4 SIH flights of t
 scripts/fit_estimator.py (figures real against simulated: docs/notes/estimator-fit.md):
 * truth: the true position and velocity;
 * px4-sih: EKF2 on SIH's GPS, baro and mag. Position 0.174 / 0.234 / 0.8 m over 8 s (10 s
-  vertical), 1.3 s smoothing, 2 mm white, 20 ms delay; velocity's own part 0.20 / 0.32 / 0.16 m/s
+  vertical), 1.3 s smoothing (2.8 s vertical: a baro-led height is smoother; with 1.3 s its
+  0.1-0.5 Hz and 0.5-2 Hz bands held 1.55x and 2.4x the real ones), 2 mm white, 20 ms delay; velocity's own part 0.20 / 0.32 / 0.16 m/s
   over 4 / 3 / 8 s, 0.85 / 0.88 / 0.8 of it shared with the position error, ds/dt weighted
   1 / 1 / 0.55, white 2.4 / 10 / 8 mm/s. The vertical position error is left at 0.8 m where the
   flights show 1.1-1.2 m over 40 s (the note says why);
@@ -47,7 +49,6 @@ Pure and seeded: the same seed gives the same errors; no I/O.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, replace
 
@@ -74,6 +75,7 @@ class EstimatorConfig:
     vel_pos_corr: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its share of the position error's slow part
     vel_deriv_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)  # how much of ds/dt the velocity carries
     white_vel_axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    vertical_smoothing_s: float = 0.0  # z's own low-pass; 0: smoothing_s
 
     @property
     def is_truth(self) -> bool:
@@ -83,7 +85,7 @@ class EstimatorConfig:
 
 MODELS = {
     "truth": EstimatorConfig("truth"),
-    "px4-sih": EstimatorConfig("px4-sih", 0.205, 8.0, 0.8, 10.0, 1.3, 0.002, 0.008, 0.02, 0.0,
+    "px4-sih": EstimatorConfig("px4-sih", 0.205, 8.0, 0.8, 10.0, 1.3, 0.002, 0.008, 0.02, 0.0, vertical_smoothing_s=2.8,
                                axis_std_scale=(0.85, 1.14, 1.0), vel_std_mps=(0.20, 0.32, 0.16),
                                vel_tau_s=(4.0, 3.0, 8.0), vel_pos_corr=(0.85, 0.88, 0.8),
                                vel_deriv_gain=(1.0, 1.0, 0.55), white_vel_axis_scale=(0.3, 1.25, 1.0)),
@@ -140,11 +142,13 @@ class Estimator:
         self._rng_v = np.random.default_rng([seed, 0x1E57, 1])
         tau = np.array([cfg.horizontal_tau_s, cfg.horizontal_tau_s, cfg.vertical_tau_s])
         std = np.array([cfg.horizontal_std_m, cfg.horizontal_std_m, cfg.vertical_std_m]) * np.asarray(cfg.axis_std_scale)
-        sm = max(cfg.smoothing_s, 1e-6)
+        sm = np.full(3, max(cfg.smoothing_s, 1e-6))
+        if cfg.vertical_smoothing_s > 0:
+            sm[2] = cfg.vertical_smoothing_s
         self._a = np.exp(-dt_s / tau)
         self._sig_b = std * np.sqrt((tau + sm) / tau)
         self._drive = self._sig_b * np.sqrt(1.0 - self._a ** 2)
-        self._f = 1.0 - math.exp(-dt_s / sm)
+        self._f = 1.0 - np.exp(-dt_s / sm)
         self._sm = sm
         # Start in the stationary distribution: the error is there from the first message.
         # (s, b - s) are independent in the stationary state, var(s) = std^2, var(b) = sig_b^2.

@@ -56,6 +56,7 @@ def parse_estimator(f: Fields, key: str = "estimator", default: str = "truth") -
         kw[name] = ef.number(name, getattr(base, name), 0, hi)
     for name in ("horizontal_tau_s", "vertical_tau_s", "smoothing_s"):
         kw[name] = ef.number(name, getattr(base, name), 0, 1000, lo_open=True)
+    kw["vertical_smoothing_s"] = ef.number("vertical_smoothing_s", base.vertical_smoothing_s, 0, 1000)  # 0: smoothing_s
     ef.done()
     from dataclasses import replace
     return replace(base, **kw)

@@ -62,10 +62,10 @@ def test_px4_sih_error_has_the_figures_of_the_model():
 REAL = {
     "px4-sih": {"vel_minus_dpos_rms_mps": (0.171, 0.275, 0.163), "vel_rms_mps": (0.183, 0.296, 0.208),
                 "dpos_rms_mps": (0.051, 0.086, 0.187), "pos_std_m": (0.138, 0.202, 1.165),
-                "drift_mps": (0.033, 0.197, 0.136)},
+                "drift_mps": (0.033, 0.197, 0.136), "z_band_m": (0.0783, 0.0065)},
     "vision": {"vel_minus_dpos_rms_mps": (0.047, 0.101, 0.074), "vel_rms_mps": (0.048, 0.103, 0.076),
                "dpos_rms_mps": (0.020, 0.062, 0.050), "pos_std_m": (0.016, 0.041, 0.027),
-               "drift_mps": (0.005, 0.013, 0.016)},
+               "drift_mps": (0.005, 0.013, 0.016), "z_band_m": (0.022, 0.0105)},
 }
 
 
@@ -114,6 +114,18 @@ def test_published_velocity_has_the_real_ekf2s_own_error(model):
     assert np.all(got["drift_mps"] > 0.5 * np.array(real["drift_mps"])), got["drift_mps"]
     # the slow velocity error follows the position error's swings, as EKF2's does (0.6-0.9 real)
     assert np.all(got["vel_pos_corr"][:2] > 0.5), got["vel_pos_corr"]
+
+
+@pytest.mark.parametrize("model", ["px4-sih", "vision"])
+def test_vertical_error_has_the_real_ekf2s_spectrum_where_the_height_loop_answers(model):
+    # What the height loop follows and what it cannot is the vertical error's content at 0.1-0.5 Hz
+    # and 0.5-2 Hz (z_band_m: the real flights' Welch band RMS, the mean of two). A baro-led EKF2
+    # height is smoother than its horizontal position: with the horizontal's smoothing, px4-sih's
+    # vertical error held 1.55x and 2.4x the real flights' in these bands, and the node's height
+    # error on PX4's estimate was mostly that.
+    got = helix_flights(model)["pos_band_m"][:2, 2]
+    ratio = got / np.array(REAL[model]["z_band_m"])
+    assert np.all((0.7 < ratio) & (ratio < 1.3)), (got, REAL[model]["z_band_m"])
 
 
 def test_optical_flow_velocity_is_not_its_positions_derivative():
