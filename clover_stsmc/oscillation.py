@@ -106,6 +106,26 @@ def horizontal_peak(u, dt_s: float, band_hz=(0.5, 3.0), segment_s: float = 10.0)
     return _band_peak(f, P.sum(axis=-2), band_hz)
 
 
+def line_ratio(u_xy, dt_s: float, band_hz=(0.5, 3.0), near_hz=(0.15, 0.55), segment_s: float = 10.0) -> tuple:
+    """(frequency, ratio) of the strongest line of the horizontal u (2, K) in the band against its own
+    neighbourhood: each bin's level (x plus y Welch spectra, as horizontal_peak) over the median of
+    the bins near_hz away either side; the largest such ratio in the band. Against the band's median
+    (horizontal_peak) the slope of an estimate's slow error at the band's lower edge reads as a
+    peak; against its neighbours only a line stands out."""
+    f, P = welch_psd(np.asarray(u_xy, float), dt_s, segment_s)
+    P = P.sum(axis=0)
+    best = (math.nan, math.nan)
+    for i in np.nonzero((f >= band_hz[0] - 1e-9) & (f <= band_hz[1] + 1e-9))[0]:
+        d = np.abs(f - f[i])
+        near = (d >= near_hz[0] - 1e-9) & (d <= near_hz[1] + 1e-9)
+        if near.sum() < 2:
+            continue
+        r = P[i] / max(float(np.median(P[near])), 1e-300)
+        if not r <= best[1]:
+            best = (float(f[i]), float(r))
+    return best
+
+
 def band_rms(u, dt_s: float = 0.01, band_hz=(0.5, 3.0)):
     """RMS of u's (..., K) content in the band (one periodogram over the whole window, mean
     removed): the amplitude the describing-function design predicts (control/design.py)."""

@@ -45,10 +45,10 @@ from pathlib import Path
 import numpy as np
 
 from clover_stsmc.config import load_config
-from clover_stsmc.node.log import fly_columns, read_log
+from clover_stsmc.node.log import read_log
 from clover_stsmc.node.mission import Mission
 from clover_stsmc.node.run import lockstep
-from clover_stsmc.oscillation import summary
+from clover_stsmc.oscillation import line_ratio, summary
 from sitl.disturbances import DisturbanceConfig
 from sitl.estimator import MODELS
 from sitl.scenario import Scenario
@@ -166,25 +166,6 @@ def fitted_helix_rms(t_s, pos_m, ref_t_s, ref_m, max_shift_s: float = 2.0) -> fl
             x2 = a + g * (b - a)
             f2 = cost(x2)
     return min(f1, f2, c[k])
-
-
-def line_ratio(u_xy, dt_s: float, band_hz=(0.5, 3.0), near_hz=(0.15, 0.55), segment_s: float = 10.0) -> tuple:
-    """(frequency, ratio) of the strongest line of the horizontal u (2, K) in the band against its own
-    neighbourhood: each bin's level (x plus y Welch spectra, as oscillation.horizontal_peak) over the
-    median of the bins near_hz away either side; the largest such ratio in the band."""
-    from clover_stsmc.oscillation import welch_psd
-    f, P = welch_psd(np.asarray(u_xy, float), dt_s, segment_s)
-    P = P.sum(axis=0)
-    best = (math.nan, math.nan)
-    for i in np.nonzero((f >= band_hz[0] - 1e-9) & (f <= band_hz[1] + 1e-9))[0]:
-        d = np.abs(f - f[i])
-        near = (d >= near_hz[0] - 1e-9) & (d <= near_hz[1] + 1e-9)
-        if near.sum() < 2:
-            continue
-        r = P[i] / max(float(np.median(P[near])), 1e-300)
-        if not r <= best[1]:
-            best = (float(f[i]), float(r))
-    return best
 
 
 def _fly_columns(cols: dict, names, skip_s: float) -> dict:
