@@ -31,6 +31,14 @@ def truncated_jpeg(path: Path, n=2000) -> Path:
     return path
 
 
+def cut_jpeg(path: Path) -> Path:
+    """A photo cut in its entropy-coded data with its end-of-image marker put back: the markers'
+    structure is whole, and only libjpeg finds the data short (it pads the frame with grey)."""
+    data = (PHOTOS / "img_00.jpg").read_bytes()
+    path.write_bytes(data[:len(data) // 2] + b"\xff\xd9")
+    return path
+
+
 def truncated_png(path: Path) -> Path:
     import cv2
 
@@ -58,7 +66,8 @@ def photo_folder(tmp_path: Path, name: str) -> Path:
 
 HOSTILE = {"huge": (huge_png, "zz.png", ("50000x50000", "too large")),
            "truncated jpeg": (truncated_jpeg, "zz.jpg", ("truncated JPEG", "FFD9")),
-           "truncated png": (truncated_png, "zz.png", ("truncated PNG", "IEND"))}
+           "truncated png": (truncated_png, "zz.png", ("truncated PNG", "IEND")),
+           "cut jpeg": (cut_jpeg, "zz.jpg", ("corrupt JPEG", "premature end of data segment"))}
 
 
 @pytest.mark.parametrize("kind", list(HOSTILE))

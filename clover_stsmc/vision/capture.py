@@ -127,11 +127,55 @@ def image_problem(data: bytes) -> str:
     return ""
 
 
-def read_image(path, flags: int | None = None, who: str = "", fix: str = "") -> np.ndarray:
+# What libjpeg prints (on fd 2, past Python) when the data runs short or is damaged; it then hands
+# OpenCV a frame padded with grey, which the estimator would read as a frame without markers.
+# ("Corrupt JPEG data: N extraneous bytes before marker" is not among them: many UVC cameras' frames
+# carry it and decode whole.)
+LIBJPEG_DAMAGE = ("premature end of data segment", "premature end of jpeg file", "bad huffman code")
+
+
+def _libjpeg_damage(line: str) -> str:
+    low = line.strip().lower()
+    return next((d for d in LIBJPEG_DAMAGE if d in low), "")
+
+
+def _decode_hearing_libjpeg(buf: np.ndarray, flags: int):
+    """cv2.imdecode with what the decoder prints on fd 2 caught rather than left on the user's
+    terminal: (image, its damage report or ""). Whatever else reached fd 2 meanwhile (another
+    thread's log line, libpng's warnings) is passed on."""
+    import cv2
+    import sys
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no fd 2 to borrow: decode as it is
+        return cv2.imdecode(buf, flags), ""
+    with tempfile.TemporaryFile() as heard:
+        os.dup2(heard.fileno(), 2)
+        try:
+            img = cv2.imdecode(buf, flags)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            heard.seek(0)
+            said = heard.read().decode("utf-8", "replace").splitlines()
+            others = [line for line in said if not _libjpeg_damage(line)]
+            if others:
+                os.write(2, ("\n".join(others) + "\n").encode())
+    damage = [d for d in map(_libjpeg_damage, said) if d]
+    return img, damage[0] if damage else ""
+
+
+def read_image(path, flags: int | None = None, who: str = "", fix: str = "", hear_decoder: bool = True) -> np.ndarray:
     """An image file decoded by OpenCV (grey unless `flags` say otherwise), or a one-line UserError
     "<who><path>: <what is wrong>[; <fix>]". The one reader of `vision --once`, `calibrate` and
     `--camera FOLDER`: OpenCV raises (a header claiming more pixels than it decodes) or returns a
-    padded frame (a cut JPEG) where the user needs to hear which file is bad and why."""
+    padded frame (a cut JPEG) where the user needs to hear which file is bad and why. With
+    hear_decoder, a JPEG whose data libjpeg finds short or damaged is refused with its words (fd 2
+    is borrowed for the decode: a reader in a flight's loop, whose files were heard at opening,
+    passes False)."""
     import cv2
 
     p = Path(path)
@@ -150,11 +194,18 @@ def read_image(path, flags: int | None = None, who: str = "", fix: str = "") -> 
     problem = image_problem(data)
     if problem:
         raise refuse(problem)
+    mode = cv2.IMREAD_GRAYSCALE if flags is None else flags
+    damage = ""
     try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE if flags is None else flags)
+        if hear_decoder and data.startswith(b"\xff\xd8"):
+            img, damage = _decode_hearing_libjpeg(np.frombuffer(data, np.uint8), mode)
+        else:
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), mode)
     except cv2.error as exc:  # what the checks above do not catch (other formats): OpenCV's reason, one line
         why = "too large for OpenCV" if "CV_IO_MAX_IMAGE_PIXELS" in str(exc) else (exc.err or "").strip()
         raise refuse(f"cannot be decoded ({why or 'OpenCV refused it'})")
+    if damage:
+        raise refuse(f"corrupt JPEG (libjpeg: {damage}; it would pad the frame with grey)")
     if img is None or img.size == 0:
         raise refuse("cannot be read as an image (not a png, jpg, bmp, pgm or tiff OpenCV decodes)")
     return img
@@ -323,7 +374,7 @@ class FolderCapture:
         while now >= self.next_t and (self.k < len(self.files) or self.loop):
             path = self.files[self.k % len(self.files)]
             try:
-                img = read_image(path)
+                img = read_image(path, hear_decoder=False)
             except UserError:
                 img = None
             if img is not None and (img.shape[1], img.shape[0]) == self.frame_size:
