@@ -17,6 +17,8 @@ import os
 import select
 import socket
 import struct
+import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -144,8 +146,6 @@ def _decode_hearing_libjpeg(buf: np.ndarray, flags: int):
     terminal: (image, its damage report or ""). Whatever else reached fd 2 meanwhile (another
     thread's log line, libpng's warnings) is passed on."""
     import cv2
-    import sys
-    import tempfile
 
     try:
         sys.stderr.flush()
