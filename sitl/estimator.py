@@ -75,7 +75,7 @@ class EstimatorConfig:
     vel_pos_corr: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its share of the position error's slow part
     vel_deriv_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)  # how much of ds/dt the velocity carries
     white_vel_axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    vertical_smoothing_s: float = 0.0  # z's own low-pass; 0: smoothing_s
+    vertical_smoothing_s: float = 0.0  # z's own low-pass; 0: smoothing_s (px4-sih sets its own: a scenario's smoothing_s leaves it)
 
     @property
     def is_truth(self) -> bool:
@@ -144,7 +144,7 @@ class Estimator:
         std = np.array([cfg.horizontal_std_m, cfg.horizontal_std_m, cfg.vertical_std_m]) * np.asarray(cfg.axis_std_scale)
         sm = np.full(3, max(cfg.smoothing_s, 1e-6))
         if cfg.vertical_smoothing_s > 0:
-            sm[2] = cfg.vertical_smoothing_s
+            sm[2] = max(cfg.vertical_smoothing_s, 1e-6)
         self._a = np.exp(-dt_s / tau)
         self._sig_b = std * np.sqrt((tau + sm) / tau)
         self._drive = self._sig_b * np.sqrt(1.0 - self._a ** 2)

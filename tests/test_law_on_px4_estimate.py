@@ -12,6 +12,7 @@ import pytest
 from clover_stsmc.config import ControlConfig, NodeConfig, adaptation_ceilings
 from clover_stsmc.control import adaptation as ADAPT
 from clover_stsmc.node.pose import VelocityBiasBlend, VelocityBlend
+from clover_stsmc.oscillation import line_ratio
 
 ROOT = Path(__file__).resolve().parents[1]
 FLIGHTS = Path("/work/shared/px4-sih-flights")
@@ -94,8 +95,8 @@ def test_fitted_helix_rms_takes_out_the_centre_and_the_time_origin():
     # a line at 1 Hz over a flat spectrum stands out of its neighbourhood; the flat spectrum does not
     rng = np.random.default_rng(2)
     u = rng.normal(0.0, 1.0, (2, 3000))
-    _, r_flat = cc.line_ratio(u, 0.01)
-    f, r_line = cc.line_ratio(u + 0.5 * np.sin(2 * math.pi * 1.0 * np.arange(3000) * 0.01), 0.01)
+    _, r_flat = line_ratio(u, 0.01)
+    f, r_line = line_ratio(u + 0.5 * np.sin(2 * math.pi * 1.0 * np.arange(3000) * 0.01), 0.01)
     assert r_flat < 3.0 and r_line > 10.0 and f == pytest.approx(1.0)
 
 

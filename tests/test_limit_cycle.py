@@ -41,6 +41,7 @@ TILT_RATIO_MAX = 1.5  # stsmc tilt-setpoint p95 <= 1.5x PID's on the same run
 PEAK_RATIO_MAX = 3.0  # no line in u between 0.5 and 3 Hz above 3x the band's median level
 SHIPPED_TILT_RATIO_MAX = TILT_RATIO_MAX  # the same bound
 SHIPPED_PEAK_SHARE_MAX = 0.3  # its band-median peak against the paper's law's
+SHIPPED_PEAK_RATIO_MAX = 8.0  # and in itself: the followed slow error's slope at 0.5 Hz reads 5-7x
 LINE_RATIO_MAX = 3.0  # no line in u between 0.5 and 3 Hz above 3x its neighbourhood (bins 0.15-0.55 Hz away)
 
 
@@ -91,8 +92,9 @@ def test_the_shipped_law_does_not_limit_cycle(flights):
     # Any loop following the estimate transmits its slow error: below 0.5 Hz u carries 6-8x the
     # level of the band's 0.5 Hz bins, so against the band's median the band's lower edge reads 5-7x
     # with no line there (PX4's own PID: 7-10x on the published position). Against the band's median
-    # the bound is a share of the paper's law's cycle; a line is judged against its neighbours.
-    bad = limit_cycle_violations(st, pid, SHIPPED_TILT_RATIO_MAX, SHIPPED_PEAK_SHARE_MAX * paper["peak_ratio"])
+    # the bound is a share of the paper's law's cycle and 8x; a line is judged against its neighbours.
+    bad = limit_cycle_violations(st, pid, SHIPPED_TILT_RATIO_MAX,
+                                 min(SHIPPED_PEAK_SHARE_MAX * paper["peak_ratio"], SHIPPED_PEAK_RATIO_MAX))
     assert not bad, (bad, flights)
     assert st["line_ratio"] <= LINE_RATIO_MAX, (st["line_hz"], st["line_ratio"], flights)
     assert st["rms_measured_m"] < 0.5 * pid["rms_measured_m"], flights  # it still tracks

@@ -114,3 +114,57 @@ def test_the_good_photos_still_read(tmp_path, capfd):
     assert main(["vision", "--once", str(PHOTOS / "img_01.jpg"), "--map", "cmit", "--camera-info", CAMERA_640]) == 1
     cap = capfd.readouterr()
     assert json.loads(cap.out)["image"].endswith("img_01.jpg") and "error" not in cap.err
+
+
+def test_a_jpeg_with_libjpegs_harmless_warning_reads_and_the_warning_is_passed_on(tmp_path, capfd):
+    # Junk bytes before a restart marker: libjpeg says "extraneous bytes" and decodes the frame
+    # whole, as many UVC cameras' frames do; such a frame is read, and libjpeg's line still reaches
+    # stderr.
+    import os
+
+    import cv2
+
+    from clover_stsmc.vision.capture import read_image
+
+    ok, buf = cv2.imencode(".jpg", cv2.imread(str(PHOTOS / "img_01.jpg")), [cv2.IMWRITE_JPEG_RST_INTERVAL, 4])
+    data = buf.tobytes()
+    rst = data.find(b"\xff\xd0")
+    path = tmp_path / "junk.jpg"
+    path.write_bytes(data[:rst] + b"\x12\x34" + data[rst:])
+    fds = len(os.listdir("/proc/self/fd"))
+    img = read_image(path)
+    assert img.shape == (480, 640) and len(os.listdir("/proc/self/fd")) == fds
+    assert "extraneous bytes" in capfd.readouterr().err
+
+
+def test_fd_2_is_given_back_after_a_refused_decode(tmp_path, capfd):
+    import os
+    import sys
+
+    from clover_stsmc.errors import UserError
+    from clover_stsmc.vision.capture import read_image
+
+    fds = len(os.listdir("/proc/self/fd"))
+    with pytest.raises(UserError, match="premature end of data segment"):
+        read_image(cut_jpeg(tmp_path / "cut.jpg"))
+    assert len(os.listdir("/proc/self/fd")) == fds
+    os.write(2, b"after the decode\n")
+    sys.stderr.write("and through Python\n")
+    sys.stderr.flush()
+    err = capfd.readouterr().err
+    assert "after the decode" in err and "and through Python" in err and "premature" not in err.lower()
+
+
+def test_off_the_main_thread_the_decoder_is_not_heard(tmp_path):
+    # fd 2 is the whole process's: a thread (a capture or the node's) decodes as it is rather than
+    # hold everyone's stderr; the files a flight reads were heard on the main thread when opened.
+    import threading
+
+    from clover_stsmc.vision.capture import read_image
+
+    path = cut_jpeg(tmp_path / "cut.jpg")
+    got = {}
+    t = threading.Thread(target=lambda: got.setdefault("img", read_image(path)))
+    t.start()
+    t.join()
+    assert got["img"].shape == (480, 640)

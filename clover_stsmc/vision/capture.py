@@ -132,8 +132,12 @@ def image_problem(data: bytes) -> str:
 # What libjpeg prints (on fd 2, past Python) when the data runs short or is damaged; it then hands
 # OpenCV a frame padded with grey, which the estimator would read as a frame without markers.
 # ("Corrupt JPEG data: N extraneous bytes before marker" is not among them: many UVC cameras' frames
-# carry it and decode whole.)
+# carry it and decode whole. libjpeg prints only an image's first warning, so damage after such a
+# warning in a file with restart markers goes unheard.)
 LIBJPEG_DAMAGE = ("premature end of data segment", "premature end of jpeg file", "bad huffman code")
+# fd 2 is the process's: one borrower at a time, and only the main thread borrows it (a capture or
+# node thread decodes as it is, and its own output is never held back).
+_FD2_LOCK = threading.Lock()
 
 
 def _libjpeg_damage(line: str) -> str:
@@ -143,27 +147,38 @@ def _libjpeg_damage(line: str) -> str:
 
 def _decode_hearing_libjpeg(buf: np.ndarray, flags: int):
     """cv2.imdecode with what the decoder prints on fd 2 caught rather than left on the user's
-    terminal: (image, its damage report or ""). Whatever else reached fd 2 meanwhile (another
-    thread's log line, libpng's warnings) is passed on."""
+    terminal: (image, its damage report or ""). Whatever else reached fd 2 meanwhile (libpng's
+    warnings, a log line) is passed on after the decode. Where fd 2 cannot be borrowed (not the
+    main thread, another borrower, no fd 2, no temporary file) it decodes as it is."""
     import cv2
 
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):  # no fd 2 to borrow: decode as it is
+    if threading.current_thread() is not threading.main_thread() or not _FD2_LOCK.acquire(blocking=False):
         return cv2.imdecode(buf, flags), ""
-    with tempfile.TemporaryFile() as heard:
-        os.dup2(heard.fileno(), 2)
+    try:
         try:
-            img = cv2.imdecode(buf, flags)
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            heard.seek(0)
-            said = heard.read().decode("utf-8", "replace").splitlines()
-            others = [line for line in said if not _libjpeg_damage(line)]
-            if others:
-                os.write(2, ("\n".join(others) + "\n").encode())
+            heard = tempfile.TemporaryFile()
+        except OSError:
+            return cv2.imdecode(buf, flags), ""
+        with heard:
+            try:
+                if sys.stderr is not None:
+                    sys.stderr.flush()
+                saved = os.dup(2)
+            except (OSError, ValueError, AttributeError):  # no fd 2 to borrow
+                return cv2.imdecode(buf, flags), ""
+            try:
+                os.dup2(heard.fileno(), 2)
+                img = cv2.imdecode(buf, flags)
+            finally:
+                os.dup2(saved, 2)
+                os.close(saved)
+                heard.seek(0)
+                said = heard.read().decode("utf-8", "replace").splitlines()
+                others = [line for line in said if not _libjpeg_damage(line)]
+                if others:
+                    os.write(2, ("\n".join(others) + "\n").encode())
+    finally:
+        _FD2_LOCK.release()
     damage = [d for d in map(_libjpeg_damage, said) if d]
     return img, damage[0] if damage else ""
 
@@ -205,7 +220,7 @@ def read_image(path, flags: int | None = None, who: str = "", fix: str = "", hea
         why = "too large for OpenCV" if "CV_IO_MAX_IMAGE_PIXELS" in str(exc) else (exc.err or "").strip()
         raise refuse(f"cannot be decoded ({why or 'OpenCV refused it'})")
     if damage:
-        raise refuse(f"corrupt JPEG (libjpeg: {damage}; it would pad the frame with grey)")
+        raise refuse(f"corrupt JPEG (libjpeg: {damage}: its data is cut or damaged)")
     if img is None or img.size == 0:
         raise refuse("cannot be read as an image (not a png, jpg, bmp, pgm or tiff OpenCV decodes)")
     return img
