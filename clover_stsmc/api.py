@@ -229,9 +229,9 @@ class _Sitl:
 
 # What PX4 publishes in Clover(sitl=True): a Clover's EKF2 on its optical flow and rangefinder (height
 # within 2 cm), not the dry run's px4-sih (EKF2 on SIH's baro and GPS, 0.8 m of vertical error over
-# 10 s). A Clover script flies at 1 m; on px4-sih a 30 s hover there touched the ground on seeds 0
-# and 2 of four (the true height 0-2.6 m: tests/test_api.py), on optical-flow it stays within
-# 0.88-1.13 m. `sitl_estimator="px4-sih"` flies the other.
+# 10 s). A Clover script flies at 1 m; on px4-sih a 30 s hover there touched the ground on seed 0
+# of four and came within 8 cm of it on seed 2 (the true height 0-3.1 m: tests/test_api.py), on
+# optical-flow it stays within 0.88-1.13 m. `sitl_estimator="px4-sih"` flies the other.
 SITL_ESTIMATOR = "optical-flow"
 
 

@@ -104,15 +104,16 @@ def estimator_model(name: str, **overrides) -> EstimatorConfig:
 
 
 # Below this many vertical stds above the take-off point, say so. px4-sih (0.8 m), 30 s hovers on
-# seeds 0-5: 1.5 m up touched the ground on two, 2 m up came within 0.15-2.18 m of it at the lowest.
+# seeds 0-5: 1.5 m up touched the ground on two (0 and 4), 2 m up came within 0.40-2.74 m of it at
+# the lowest.
 LOW_FLIGHT_SIGMAS = 2.5
 
 
 def low_altitude_note(cfg: EstimatorConfig, altitude_m: float | None) -> str | None:
     """One line for a flight planned closer to the ground than the estimate's vertical error allows,
     or None. The node follows PX4's estimate, so the vehicle's true height wanders with that error:
-    on px4-sih (0.8 m, 10 s) a 30 s hover 1 m up touched the ground on two seeds of four (the
-    lockstep dry run, tests/test_api.py)."""
+    on px4-sih (0.8 m, 10 s) a 30 s hover 1 m up touched the ground on one seed of four and came
+    within 8 cm of it on another (the lockstep dry run, tests/test_api.py)."""
     if altitude_m is None or cfg.vertical_std_m <= 0 or altitude_m >= LOW_FLIGHT_SIGMAS * cfg.vertical_std_m:
         return None
     return (f"{cfg.model}'s vertical error is {cfg.vertical_std_m:g} m (std, over {cfg.vertical_tau_s:g} s) and the "

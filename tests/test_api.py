@@ -198,7 +198,7 @@ def test_the_api_sitl_flies_a_clovers_height_source(tmp_path):
     """Clover(sitl=True)'s PX4 estimate is a Clover's (optical flow and rangefinder), not the dry
     run's baro-based px4-sih: a script's 1 m hover stays 1 m up. CI once lost examples/flight.py to
     px4-sih's 0.8 m vertical error ("PX4 disarmed the vehicle": it had touched down); on px4-sih
-    these two seeds touch the ground (true height 0.0 m at least once, seed 2 disarmed), on the
+    seed 0 touches down (true height 0.0 m) and seed 2 comes within 8 cm of the ground, on the
     Clover's estimate the height stays within 0.88-1.13 m."""
     import clover_stsmc.api as API
 
