@@ -13,7 +13,6 @@ from clover_stsmc.node.mission import Mission
 from clover_stsmc.node.run import lockstep
 from oscillation_metrics import flight_metrics
 from sitl.disturbances import DisturbanceConfig
-from sitl.estimator import MODELS
 from sitl.scenario import Scenario
 
 CEIL = A.Ceilings.make((2.0, 2.0, 2.0), (8.0, 8.0, 2.0), (0.5, 0.5, 2.0), (1.0, 1.0, 2.0))

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from clover_stsmc.cli import main
-from clover_stsmc.errors import UserError
 from clover_stsmc.vision.calibrate import calibrate, load_folder
 
 PHOTOS = Path(__file__).parent / "data" / "opencv_charuco"

@@ -4,7 +4,6 @@ together over real UDP on 127.0.0.1), faster than real time."""
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from clover_stsmc.config import Config, ControlConfig, NodeConfig, with_overrides
 from clover_stsmc.node import flight

@@ -5,7 +5,6 @@ import socket
 import time
 
 import numpy as np
-import pytest
 from pymavlink import mavutil
 
 from sitl.autopilot import Autopilot, custom_mode, decode_custom_mode

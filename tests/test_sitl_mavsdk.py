@@ -10,7 +10,7 @@ from mavsdk.asyncio.plugins.telemetry.telemetry import TelemetryAsync
 from mavsdk.plugins.offboard import Attitude
 from mavsdk.plugins.telemetry import FlightMode
 
-from tests.sitl_helpers import free_udp_port, running_sitl, wait_for
+from tests.sitl_helpers import free_udp_port, running_sitl
 
 
 async def _first(gen, pred=lambda x: True, timeout=10.0):

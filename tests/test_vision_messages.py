@@ -14,7 +14,7 @@ import pytest
 from clover_stsmc.cli import main
 from clover_stsmc.vision.camera import clover_camera
 from clover_stsmc.vision.estimator import PoseEstimator
-from clover_stsmc.vision.maps import Marker, MarkerMap, load_map, save_map
+from clover_stsmc.vision.maps import MarkerMap, load_map, save_map
 from tests.test_vision_faults import tutorial_board
 
 CLOVER_640 = str(Path(__file__).parent.parent / "calibration" / "clover4_640x480.yaml")

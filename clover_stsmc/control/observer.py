@@ -21,7 +21,6 @@ any time in between without committing.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

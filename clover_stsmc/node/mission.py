@@ -14,7 +14,7 @@ helix, circle, figure-eight, hover) are centred on the take-off point.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
