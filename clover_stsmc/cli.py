@@ -253,7 +253,7 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
                 assert speed > 0
             except (ValueError, AssertionError):
                 raise UserError(f"--speed takes a positive number or 'max', got {args.speed!r}")
-        from sitl.scenario import load_scenario
+        from sitl.scenario import VISION_FEED_HZ, load_scenario
         from sitl.estimator import MODELS, low_altitude_note
         sc0 = load_scenario(args.sitl_scenario)
         est_cfg = MODELS[args.estimator] if args.estimator else sc0.estimator
@@ -265,7 +265,7 @@ def _fly(args, cfg, mission, log_path, controller) -> int:
             log.warning("%s", note)
         # EKF2 on vision alone has a position only while vision feeds it: without the node's camera,
         # an external vision system stands in (motion capture: the truth at 30 Hz, 5 mm noise).
-        feed_hz = 30.0 if est == "vision" and cfg.node.pose != "aruco" else 0.0
+        feed_hz = VISION_FEED_HZ if est == "vision" and cfg.node.pose != "aruco" else 0.0
         if feed_hz:
             log.info("simulated PX4 on vision: fed the truth at %g Hz as motion capture would", feed_hz)
         if args.speed == "max":

@@ -126,6 +126,42 @@ def line_ratio(u_xy, dt_s: float, band_hz=(0.5, 3.0), near_hz=(0.15, 0.55), segm
     return best
 
 
+def fitted_helix_rms(t_s, pos_m, ref_t_s, ref_m, max_shift_s: float = 2.0) -> float:
+    """3-D RMS of pos (K, 3) at t_s against the reference (ref_t_s, ref_m (R, 3)) shifted in time by
+    t0 and in space by a constant c, both chosen to minimize it (c is the mean residual for each t0;
+    t0 by a grid then golden-section search within +-max_shift_s): where a client anchored its helix
+    and when it started it do not count, as in the shared real flights' figures. Rows whose shifted
+    time falls outside the reference are left out."""
+    t_s, pos_m, ref_t_s, ref_m = (np.asarray(a, float) for a in (t_s, pos_m, ref_t_s, ref_m))
+
+    def cost(t0):
+        tt = t_s - t0
+        ok = (tt >= ref_t_s[0]) & (tt <= ref_t_s[-1])
+        if ok.sum() < 10:
+            return math.inf
+        r = np.stack([np.interp(tt[ok], ref_t_s, ref_m[:, j]) for j in range(3)], axis=1)
+        d = pos_m[ok] - r
+        d -= d.mean(axis=0)
+        return float(np.sqrt((d * d).sum(axis=1).mean()))
+    grid = np.linspace(-max_shift_s, max_shift_s, 81)
+    c = [cost(g) for g in grid]
+    k = int(np.argmin(c))
+    a, b = grid[max(0, k - 1)], grid[min(len(grid) - 1, k + 1)]
+    g = (math.sqrt(5) - 1) / 2
+    x1, x2 = b - g * (b - a), a + g * (b - a)
+    f1, f2 = cost(x1), cost(x2)
+    for _ in range(40):
+        if f1 < f2:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - g * (b - a)
+            f1 = cost(x1)
+        else:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + g * (b - a)
+            f2 = cost(x2)
+    return min(f1, f2, c[k])
+
+
 def band_rms(u, dt_s: float = 0.01, band_hz=(0.5, 3.0)):
     """RMS of u's (..., K) content in the band (one periodogram over the whole window, mean
     removed): the amplitude the describing-function design predicts (control/design.py)."""

@@ -48,10 +48,10 @@ from clover_stsmc.config import load_config
 from clover_stsmc.node.log import read_log
 from clover_stsmc.node.mission import Mission
 from clover_stsmc.node.run import lockstep
-from clover_stsmc.oscillation import line_ratio, summary
+from clover_stsmc.oscillation import fitted_helix_rms, line_ratio, summary
 from sitl.disturbances import DisturbanceConfig
 from sitl.estimator import MODELS
-from sitl.scenario import Scenario
+from sitl.scenario import VISION_FEED_HZ, Scenario
 
 SKIP_S = 3.0  # the climb's first seconds are a transient
 # Gain sets, as a user writes them in --config (control: gains:, each (x, y, z)). Explicit, so the
@@ -132,42 +132,6 @@ CASES = {
 }
 
 
-def fitted_helix_rms(t_s, pos_m, ref_t_s, ref_m, max_shift_s: float = 2.0) -> float:
-    """3-D RMS of pos (K, 3) at t_s against the reference (ref_t_s, ref_m (R, 3)) shifted in time by
-    t0 and in space by a constant c, both chosen to minimize it (c is the mean residual for each t0;
-    t0 by a grid then golden-section search within +-max_shift_s): where a client anchored its helix
-    and when it started it do not count, as in the shared real flights' figures. Rows whose shifted
-    time falls outside the reference are left out."""
-    t_s, pos_m, ref_t_s, ref_m = (np.asarray(a, float) for a in (t_s, pos_m, ref_t_s, ref_m))
-
-    def cost(t0):
-        tt = t_s - t0
-        ok = (tt >= ref_t_s[0]) & (tt <= ref_t_s[-1])
-        if ok.sum() < 10:
-            return math.inf
-        r = np.stack([np.interp(tt[ok], ref_t_s, ref_m[:, j]) for j in range(3)], axis=1)
-        d = pos_m[ok] - r
-        d -= d.mean(axis=0)
-        return float(np.sqrt((d * d).sum(axis=1).mean()))
-    grid = np.linspace(-max_shift_s, max_shift_s, 81)
-    c = [cost(g) for g in grid]
-    k = int(np.argmin(c))
-    a, b = grid[max(0, k - 1)], grid[min(len(grid) - 1, k + 1)]
-    g = (math.sqrt(5) - 1) / 2
-    x1, x2 = b - g * (b - a), a + g * (b - a)
-    f1, f2 = cost(x1), cost(x2)
-    for _ in range(40):
-        if f1 < f2:
-            b, x2, f2 = x2, x1, f1
-            x1 = b - g * (b - a)
-            f1 = cost(x1)
-        else:
-            a, x1, f1 = x1, x2, f2
-            x2 = a + g * (b - a)
-            f2 = cost(x2)
-    return min(f1, f2, c[k])
-
-
 def _fly_columns(cols: dict, names, skip_s: float) -> dict:
     """fly_columns with an empty cell as NaN (a row before the first pose has no meas_*)."""
     fly = [k for k, s in enumerate(cols["state"]) if s == "FLY"]
@@ -206,7 +170,6 @@ def log_metrics(log_path, skip_s: float = SKIP_S) -> dict:
 
 
 ESTIMATORS = ("px4-sih", "vision")
-VISION_FEED_HZ = 30.0  # what `fly --sitl --estimator vision` feeds EKF2 (motion capture) without a camera
 
 
 def case_spec(case: str, estimator: str = "px4-sih") -> tuple:

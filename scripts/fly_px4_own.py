@@ -26,11 +26,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from clover_stsmc.node.mission import Mission, plan  # noqa: E402
 from clover_stsmc.node.run import UdpPorts  # noqa: E402
-from clover_stsmc.px4_modes import custom_mode  # noqa: E402
+from clover_stsmc.oscillation import fitted_helix_rms, tilt_rad  # noqa: E402
+from clover_stsmc.px4_modes import custom_mode, split  # noqa: E402
+from sitl.scenario import VISION_FEED_HZ  # noqa: E402
 
 SETPOINT_DT_S = 0.02
 SKIP_S = 3.0  # the helix's first seconds, as the node's figures skip them
-VISION_FEED_HZ = 30.0
 
 
 def fly(scenario, mission: Mission = Mission(), seed: int = 0) -> dict:
@@ -89,8 +90,8 @@ def fly(scenario, mission: Mission = Mission(), seed: int = 0) -> dict:
         for _ in range(50):  # a second of setpoints before OFFBOARD, as PX4 asks
             send(home)
             advance(SETPOINT_DT_S)
-        offboard = custom_mode("OFFBOARD")
-        base, main, sub = mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (offboard >> 16) & 0xFF, offboard >> 24
+        base = mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        main, sub = split(custom_mode("OFFBOARD"))
         t_cmd = srv.t_s
         while not (armed and mode == "OFFBOARD") and srv.t_s - t_cmd < 10.0:
             if mode != "OFFBOARD":
@@ -119,20 +120,18 @@ def fly(scenario, mission: Mission = Mission(), seed: int = 0) -> dict:
 
 
 def score(rows, fp, origin_ned_m) -> dict:
-    from compare_controllers import fitted_helix_rms
-
     t = np.array([r[0] for r in rows])
     est = np.array([r[1] for r in rows])
     truth = np.array([r[2] for r in rows]) - np.asarray(origin_ned_m, dtype=float)
     ref = np.array([r[3] for r in rows])
     fly = t >= fp.takeoff_s + SKIP_S
     # the same rows as the node's figures: the helix after its first seconds
-    tilt = [math.degrees(math.acos(math.cos(a[0]) * math.cos(a[1]))) for (tk, *_, a) in rows
-            if a is not None and tk >= fp.takeoff_s + SKIP_S]
+    att = np.array([a[:2] for (tk, *_, a) in rows if a is not None and tk >= fp.takeoff_s + SKIP_S]).reshape(-1, 2)
+    tilt = np.degrees(tilt_rad(att[:, 0], att[:, 1]))
     return {"rms_given_m": float(np.sqrt(np.mean(np.sum((est[fly] - ref[fly]) ** 2, axis=1)))),
             "rms_fitted_m": fitted_helix_rms(t[fly], est[fly], t, ref),
             "rms_truth_m": float(np.sqrt(np.mean(np.sum((truth[fly] - ref[fly]) ** 2, axis=1)))),
-            "tilt_p95_deg": float(np.percentile(tilt, 95)) if tilt else math.nan}
+            "tilt_p95_deg": float(np.percentile(tilt, 95)) if tilt.size else math.nan}
 
 
 def main(argv=None) -> int:

@@ -364,15 +364,16 @@ class Autopilot:
 
     def _fly_to(self, pos, vel, acc, yaw, t):
         """PX4's own position controller (mc_pos_control) on the EKF's estimate (`pos`)."""
+        est_pos, est_vel = self.pos, self.vel  # the estimate now, read once
         if self._ctrl_state is None:
-            self._ctrl_state = self._ctrl.init_state(self.pos[None], self.vel[None].copy())
+            self._ctrl_state = self._ctrl.init_state(est_pos[None], est_vel[None].copy())
         ref = Reference(pos[None], vel[None], acc[None])
-        frozen = np.array([1.0 if self.landed() and pos[2] >= self.pos[2] - 0.05 else 0.0])
+        frozen = np.array([1.0 if self.landed() and pos[2] >= est_pos[2] - 0.05 else 0.0])
         # mc_pos_control damps on EKF2's velocity, not on its position's derivative: the velocity
         # loop is handed the estimate's velocity (its own error included, sitl/estimator.py)
         st = self._ctrl_state
-        st = replace(st, observer=replace(st.observer, vel_mps=self.vel[None].copy()))
-        self._ctrl_state, out = self._ctrl.step(st, self.pos[None].copy(), ref, np.array([yaw]),
+        st = replace(st, observer=replace(st.observer, vel_mps=est_vel[None].copy()))
+        self._ctrl_state, out = self._ctrl.step(st, est_pos[None].copy(), ref, np.array([yaw]),
                                                 self.v.dt_s, frozen)
         self.v.use_rates[0] = 0.0
         self.v.q_sp[0] = out.setpoint.q[0]

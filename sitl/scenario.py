@@ -38,6 +38,9 @@ class Scenario:
 # tests that need it; this is what `clover-stsmc fly --sitl`, `clover-stsmc sitl` and a scenario
 # file without `airframe:` / `estimator:` get.
 DRY_RUN = Scenario(airframe="sih", estimator=MODELS["px4-sih"])
+# What the simulated EKF2 on vision alone is fed when no camera feeds it: an external vision system
+# (motion capture: the truth at this rate, 5 mm of noise), as `fly --sitl --estimator vision` does.
+VISION_FEED_HZ = 30.0
 
 
 def parse_estimator(f: Fields, key: str = "estimator", default: str = "truth") -> EstimatorConfig:

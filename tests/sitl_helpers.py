@@ -22,16 +22,26 @@ from clover_stsmc.node.run import free_udp_port  # noqa: E402  (one implementati
 @contextlib.contextmanager
 def running_sitl(remote_port: int | None = None, speed: float = 1.0, preflight_failure=None,
                  disturbance: DisturbanceConfig | None = None, truth_port=None, client: bool = True,
-                 signing_key: bytes | None = None):
-    """Yields (client or None, server). The server runs in a thread, over real UDP on 127.0.0.1."""
+                 signing_key: bytes | None = None, system_id: int = 1, camera: bool = False):
+    """Yields (client or None, server). The server runs in a thread, over real UDP on 127.0.0.1, as
+    MAVLink system `system_id`; `camera`: over the cmit map's middle with its synthetic camera."""
     conn = None
     if client:
         conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
         remote_port = conn.port.getsockname()[1]
     vb = VehicleBatch(load_airframe("clover4"), 1, disturbance=disturbance)
+    if camera:
+        from clover_stsmc.node.run import map_centre_ned
+
+        vb.state[:, 0:2] = map_centre_ned("cmit")
     ap = Autopilot(vb, preflight_failure=preflight_failure)
     truth = Endpoint("127.0.0.1", truth_port) if truth_port else None
-    srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", remote_port), truth, signing_key=signing_key)
+    srv = SitlServer(ap, Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", remote_port), truth, signing_key=signing_key,
+                     system_id=system_id)
+    if camera:
+        from sitl.camera import CameraConfig, make_camera_server
+
+        srv.camera = make_camera_server("cmit", None, CameraConfig(), 0, 0)
     th = threading.Thread(target=srv.run, kwargs={"speed": speed}, daemon=True)
     th.start()
     try:
@@ -52,24 +62,8 @@ def px4_for_the_node(system_id: int = 1, camera: bool = False):
     MAVLink system `system_id`; `camera`: over the cmit map's middle with its synthetic camera.
     Yields (server, the node's port)."""
     port = free_udp_port()
-    vb = VehicleBatch(load_airframe("clover4"), 1)
-    if camera:
-        from clover_stsmc.node.run import map_centre_ned
-
-        vb.state[:, 0:2] = map_centre_ned("cmit")
-    srv = SitlServer(Autopilot(vb), Endpoint("127.0.0.1", 0), Endpoint("127.0.0.1", port), system_id=system_id)
-    if camera:
-        from sitl.camera import CameraConfig, make_camera_server
-
-        srv.camera = make_camera_server("cmit", None, CameraConfig(), 0, 0)
-    th = threading.Thread(target=srv.run, daemon=True)
-    th.start()
-    try:
+    with running_sitl(port, client=False, system_id=system_id, camera=camera) as (_, srv):
         yield srv, port
-    finally:
-        srv.running = False
-        th.join(timeout=5)
-        srv.close()
 
 
 def command(conn, cmd, *params, timeout=3.0, retry_s=0.5):

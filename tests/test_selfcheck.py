@@ -259,11 +259,6 @@ def test_int_parameters_are_read_bytewise_as_px4_sends_them():
 
 
 # ------------------------------------------------------------------------ against the sitl
-def sitl(camera: bool = False):
-    """The simulated PX4 in a thread over real UDP; yields (server, node port)."""
-    return px4_for_the_node(camera=camera)
-
-
 def config(port: int, **vision) -> Config:
     """The node on its camera's pose (a Clover on ArUco markers), on the simulator at `port`."""
     c = Config()
@@ -288,7 +283,7 @@ def param_set(srv, name: str, value, ptype: int):
 
 @pytest.fixture(scope="module")
 def px4():
-    with sitl() as (srv, port):
+    with px4_for_the_node() as (srv, port):
         yield srv, port
 
 
@@ -436,7 +431,7 @@ def hover(srv, alt_m: float = 2.5, timeout_s: float = 30.0):
 
 
 def test_camera_map_and_vision_on_a_hovering_sitl(tmp_path):
-    with sitl(camera=True) as (srv, port):
+    with px4_for_the_node(camera=True) as (srv, port):
         hover(srv)
         cam = f"sitl:127.0.0.1:{srv.camera.port}"
         snap = sc.gather(config(port, camera=cam, map="cmit"), listen_s=2.5, local=False)

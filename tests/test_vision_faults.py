@@ -4,7 +4,6 @@ rendered from a real map and decoded by OpenCV's detector."""
 import dataclasses
 import logging
 import math
-import socket
 import subprocess
 import sys
 from dataclasses import replace
@@ -22,6 +21,7 @@ from clover_stsmc.vision.capture import open_capture
 from clover_stsmc.vision.estimator import ENU_NED, EstimatorConfig, PoseEstimator
 from clover_stsmc.vision.maps import Marker, MarkerMap, load_map, rot_zyx, save_map
 from sitl.camera import CameraConfig, SyntheticCamera
+from sitl_helpers import free_udp_port
 
 CMIT = load_map("cmit")
 CAM = clover_camera(320, 240)
@@ -109,12 +109,6 @@ def test_unreadable_and_odd_images_get_a_clear_error_or_are_converted():
         with pytest.raises(UserError, match=what) as exc:
             PoseEstimator(CMIT, CAM).estimate(img, 0.0)
         assert "\n" not in str(exc.value)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_a_bad_image_in_a_camera_folder_is_one_line_exit_2(tmp_path):

@@ -86,6 +86,21 @@ DIVERGED_FOR_S = 0.3
 # DIVERGED_FOR_S, so a single step in the pose (an EKF2 reset, a resync) is never one.
 POSE_SPEED_WINDOW_S = 0.2
 assert POSE_SPEED_WINDOW_S < DIVERGED_FOR_S
+SIGNAL_REPEAT_S = 0.5  # a second Ctrl-C within this is the first one again
+# How long the pre-flight waits for EKF2 to have a position before it refuses; and how long an
+# OFFBOARD left over from the last flight is watched for another writer's setpoints.
+PX4_POSITION_WAIT_S = 10.0
+LEFTOVER_PROBE_S = 1.5
+LEFTOVER_PROBE_PERIOD_S = 0.2
+
+log = logging.getLogger(__name__)
+_ONE = np.ones(1, dtype=bool)  # "valid" for the one vehicle's pose (read-only use)
+# Shared by every tick, so nothing may write into them; left writeable all the same, since a
+# read-only array is another type to the compiled kernels (a compile in flight).
+_NONE = np.zeros(1, dtype=bool)
+_ZERO13 = np.zeros((1, 3))
+_CONTROL_KEYS = tuple(tuple(k.format(a=a) for a in "xyz") for k in (
+    "ref_{a}_m", "ref_v{a}_mps", "est_{a}_m", "est_v{a}_mps", "dist_{a}_mps2", "s_{a}", "u_cmd_{a}_mps2", "u_{a}_mps2"))
 
 
 class PoseSpeed:
@@ -116,21 +131,6 @@ class PoseSpeed:
     def speed_mps(self, now_s: float) -> tuple:
         """(horizontal, vertical) m/s, now."""
         return self._speed if now_s - self._arrived_s <= POSE_SPEED_WINDOW_S else (0.0, 0.0)
-SIGNAL_REPEAT_S = 0.5  # a second Ctrl-C within this is the first one again
-# How long the pre-flight waits for EKF2 to have a position before it refuses; and how long an
-# OFFBOARD left over from the last flight is watched for another writer's setpoints.
-PX4_POSITION_WAIT_S = 10.0
-LEFTOVER_PROBE_S = 1.5
-LEFTOVER_PROBE_PERIOD_S = 0.2
-
-log = logging.getLogger(__name__)
-_ONE = np.ones(1, dtype=bool)  # "valid" for the one vehicle's pose (read-only use)
-# Shared by every tick, so nothing may write into them; left writeable all the same, since a
-# read-only array is another type to the compiled kernels (a compile in flight).
-_NONE = np.zeros(1, dtype=bool)
-_ZERO13 = np.zeros((1, 3))
-_CONTROL_KEYS = tuple(tuple(k.format(a=a) for a in "xyz") for k in (
-    "ref_{a}_m", "ref_v{a}_mps", "est_{a}_m", "est_v{a}_mps", "dist_{a}_mps2", "s_{a}", "u_cmd_{a}_mps2", "u_{a}_mps2"))
 
 
 @dataclass
@@ -375,8 +375,9 @@ class Node:
             if m.raw_ned_m is not None and self.core.last_meas_t_s[0] == m.t_s:  # committed
                 # the tracking score on the position as published, not on the node's filtering of it
                 self.published_offset_m = np.subtract(m.raw_ned_m, m.pos_ned_m)
-            self.pose_speed.update(m.t_s, m.published_ned_m, now)
-            self.row.update({f"meas_{a}_m": v for a, v in zip("xyz", m.published_ned_m)})  # as published
+            published = m.published_ned_m
+            self.pose_speed.update(m.t_s, published, now)
+            self.row.update({f"meas_{a}_m": v for a, v in zip("xyz", published)})  # as published
         if self.resyncs:
             self.row["resyncs"] = self.resyncs
 
@@ -948,8 +949,7 @@ class Node:
         far = math.dist(p.tolist(), home.tolist())
         vxy, vz = math.hypot(v[0], v[1]), abs(float(v[2]))
         pxy, pz = self.pose_speed.speed_mps(now)
-        if pxy > vxy or pz > vz:  # the pose itself runs, faster than the observer that flies on it
-            vxy, vz = max(vxy, pxy), max(vz, pz)
+        vxy, vz = max(vxy, pxy), max(vz, pz)  # the pose itself may run faster than the observer that flies on it
         fast = vxy > DIVERGED_SPEED_XY_MPS or vz > DIVERGED_SPEED_Z_MPS
         if not fast:
             self._fast_since = None

@@ -458,13 +458,12 @@ def build_aruco_pose(vision_cfg, link, clock, camera_spec: str | None = None, th
     """From the configuration: map, calibration, extrinsics, detector, capture backend;
     `threaded` for real-time flights (see ArucoPose)."""
     from ..errors import UserError
-    from ..vision.build import open_camera
+    from ..vision.build import camera_spec_or_refuse, open_camera
 
     vc = vision_cfg
     if vc.map is None:
         raise UserError("--pose aruco needs a marker map: --map aruco.yaml (or a Clover map.txt, or 'cmit')")
-    if (camera_spec or vc.camera) is None:  # said before the map is read
-        raise UserError("--pose aruco needs a camera: --camera /dev/video0 (or gst:..., a folder, a video file)")
+    camera_spec_or_refuse(vc, camera_spec)  # said before the map is read
     est = build_estimator(vc)
     capture = open_camera(vc, clock, est, camera_spec)
     return ArucoPose(capture, est, link, vc.forward_to_px4, vc.rescale_camera_info, threaded, clock)

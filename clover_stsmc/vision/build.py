@@ -30,15 +30,21 @@ def build_estimator(vc):
                          placement=placement, ceiling_height_m=ceiling_m or 0.0)
 
 
+def camera_spec_or_refuse(vc, camera_spec: str | None = None) -> str:
+    """The camera a flight on the camera's pose opens, or the one line that says how to name one."""
+    spec = camera_spec or vc.camera
+    if spec is None:
+        raise UserError("--pose aruco needs a camera: --camera /dev/video0 (or gst:..., a folder, a video file)")
+    return spec
+
+
 def open_camera(vc, clock, est, camera_spec: str | None = None):
     """The capture the configuration names, its frame size checked against the calibration's where
     it is known before the first frame (an image folder): refused here in one line, or the
     calibration rescaled (vision.rescale_camera_info)."""
     from .capture import open_capture
 
-    spec = camera_spec or vc.camera
-    if spec is None:
-        raise UserError("--pose aruco needs a camera: --camera /dev/video0 (or gst:..., a folder, a video file)")
+    spec = camera_spec_or_refuse(vc, camera_spec)
     cam = est.cam
     capture = open_capture(spec, clock, vc.fps, cam.width, cam.height)
     size = getattr(capture, "frame_size", None)

@@ -135,11 +135,6 @@ def image_problem(data: bytes) -> str:
 # carry it and decode whole. libjpeg prints only an image's first warning, so damage after such a
 # warning in a file with restart markers goes unheard.)
 LIBJPEG_DAMAGE = ("premature end of data segment", "premature end of jpeg file", "bad huffman code")
-# fd 2 is the process's: one borrower at a time, and only the main thread borrows it (a capture or
-# node thread decodes as it is, and its own output is never held back).
-_FD2_LOCK = threading.Lock()
-
-
 def _libjpeg_damage(line: str) -> str:
     low = line.strip().lower()
     return next((d for d in LIBJPEG_DAMAGE if d in low), "")
@@ -147,38 +142,36 @@ def _libjpeg_damage(line: str) -> str:
 
 def _decode_hearing_libjpeg(buf: np.ndarray, flags: int):
     """cv2.imdecode with what the decoder prints on fd 2 caught rather than left on the user's
-    terminal: (image, its damage report or ""). Whatever else reached fd 2 meanwhile (libpng's
-    warnings, a log line) is passed on after the decode. Where fd 2 cannot be borrowed (not the
-    main thread, another borrower, no fd 2, no temporary file) it decodes as it is."""
+    terminal: (image, its damage report or ""), or None where fd 2 cannot be borrowed (off the main
+    thread: fd 2 is the whole process's, and a capture or node thread's output must not be held
+    back; no fd 2; no temporary file). Whatever else reached fd 2 meanwhile (libpng's warnings, a
+    log line) is passed on after the decode."""
     import cv2
 
-    if threading.current_thread() is not threading.main_thread() or not _FD2_LOCK.acquire(blocking=False):
-        return cv2.imdecode(buf, flags), ""
+    if threading.current_thread() is not threading.main_thread():
+        return None
     try:
+        heard = tempfile.TemporaryFile()
+    except OSError:
+        return None
+    with heard:
         try:
-            heard = tempfile.TemporaryFile()
-        except OSError:
-            return cv2.imdecode(buf, flags), ""
-        with heard:
-            try:
-                if sys.stderr is not None:
-                    sys.stderr.flush()
-                saved = os.dup(2)
-            except (OSError, ValueError, AttributeError):  # no fd 2 to borrow
-                return cv2.imdecode(buf, flags), ""
-            try:
-                os.dup2(heard.fileno(), 2)
-                img = cv2.imdecode(buf, flags)
-            finally:
-                os.dup2(saved, 2)
-                os.close(saved)
-                heard.seek(0)
-                said = heard.read().decode("utf-8", "replace").splitlines()
-                others = [line for line in said if not _libjpeg_damage(line)]
-                if others:
-                    os.write(2, ("\n".join(others) + "\n").encode())
-    finally:
-        _FD2_LOCK.release()
+            if sys.stderr is not None:
+                sys.stderr.flush()
+            saved = os.dup(2)
+        except (OSError, ValueError):
+            return None
+        try:
+            os.dup2(heard.fileno(), 2)
+            img = cv2.imdecode(buf, flags)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            heard.seek(0)
+            said = heard.read().decode("utf-8", "replace").splitlines()
+            others = [line for line in said if not _libjpeg_damage(line)]
+            if others:
+                os.write(2, ("\n".join(others) + "\n").encode())
     damage = [d for d in map(_libjpeg_damage, said) if d]
     return img, damage[0] if damage else ""
 
@@ -212,10 +205,9 @@ def read_image(path, flags: int | None = None, who: str = "", fix: str = "", hea
     mode = cv2.IMREAD_GRAYSCALE if flags is None else flags
     damage = ""
     try:
-        if hear_decoder and data.startswith(b"\xff\xd8"):
-            img, damage = _decode_hearing_libjpeg(np.frombuffer(data, np.uint8), mode)
-        else:
-            img = cv2.imdecode(np.frombuffer(data, np.uint8), mode)
+        buf = np.frombuffer(data, np.uint8)
+        heard = _decode_hearing_libjpeg(buf, mode) if hear_decoder and data.startswith(b"\xff\xd8") else None
+        img, damage = heard if heard is not None else (cv2.imdecode(buf, mode), "")
     except cv2.error as exc:  # what the checks above do not catch (other formats): OpenCV's reason, one line
         why = "too large for OpenCV" if "CV_IO_MAX_IMAGE_PIXELS" in str(exc) else (exc.err or "").strip()
         raise refuse(f"cannot be decoded ({why or 'OpenCV refused it'})")
